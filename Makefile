@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: reproduce simulate test bench clean
+.PHONY: reproduce simulate sweep tune test bench clean
 
 $(VENV)/.installed-%: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,12 @@ reproduce: $(VENV)/.installed-plot
 
 simulate: $(VENV)/.installed-plot
 	$(PY) -m jaxuvms simulate --out runs/simulate
+
+sweep: $(VENV)/.installed-plot,sweep
+	$(PY) -m jaxuvms sweep --out runs/sweep
+
+tune: $(VENV)/.installed-plot,tune
+	$(PY) -m jaxuvms tune --out runs/tune
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest
