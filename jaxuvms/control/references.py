@@ -85,3 +85,46 @@ def quintic_segments(k, dt, waypoints, segment_duration) -> Reference:
     index = jnp.clip(jnp.floor(t / segment_duration).astype(jnp.int32), 0, n_segments - 1)
     return quintic(t - index * segment_duration, segment_duration, waypoints[index],
                    waypoints[index + 1])
+
+
+# --- Chapter 4: end-effector references (inertial frame, m) ---------------------------------
+# The printed 0.7464 m is the start configuration's reach 0.4 + 0.4 cos 30 deg = 0.746410 m
+# rounded to 0.1 mm (SPEC section 2); the exact value is used so both tasks start on the
+# reference.
+EE_REACH_Y = 0.4 + 0.4 * math.cos(math.pi / 6.0)
+TRIANGLE_TASK_WAYPOINTS = (
+    (0.0, EE_REACH_Y, -0.9),
+    (0.0, EE_REACH_Y, -1.0),
+    (0.0, EE_REACH_Y - 0.1, -1.0),
+    (0.0, EE_REACH_Y, -0.9),
+)  # Sec. 4.2.4: the triangle, back to the start
+TRIANGLE_TASK_SEGMENT = 10.0  # s per side (Sec. 4.2.4)
+TRIANGLE_TASK_INITIAL_Q = (0.0, math.pi / 2.0, -math.pi / 6.0)  # rad, [0, 90, -30] deg
+FORCE_TASK_INITIAL_Q = (0.0, 2.0 * math.pi / 3.0, -math.pi / 6.0)  # rad, (4.40)
+FORCE_TASK_START = (0.0, EE_REACH_Y, -0.5)  # end-effector at (4.40)
+FORCE_TASK_PLANE_Z = -0.8  # m (Sec. 4.3.3)
+FORCE_TASK_APPROACH = 10.0  # s, "moves towards the plane in 10 sec" (Sec. 4.3.3)
+# The approach aims 1 mm behind the plane, so that contact is reached (and detected) while the
+# reference still moves (near 9.3 s at 4 mm/s) instead of being approached asymptotically.
+FORCE_TASK_APPROACH_DEPTH = 1e-3  # m
+
+
+def triangle_task(k, dt) -> Reference:
+    """End-effector reference of the triangle task (Sec. 4.2.4): a rest-to-rest quintic per
+    10 s side through ``TRIANGLE_TASK_WAYPOINTS`` (3,), holding the start after 30 s."""
+    return quintic_segments(k, dt, TRIANGLE_TASK_WAYPOINTS, TRIANGLE_TASK_SEGMENT)
+
+
+def force_task_approach(k, dt) -> Reference:
+    """End-effector reference of the force task (Sec. 4.3.3): a quintic in 10 s from the start
+    (4.40) straight up (NED: -z) to ``FORCE_TASK_APPROACH_DEPTH`` behind the plane z = -0.8 m,
+    held afterwards. After contact the force controller uses only its tangential part."""
+    t = step_time(k, dt)
+    start = jnp.asarray(FORCE_TASK_START, t.dtype)
+    end = start.at[2].set(FORCE_TASK_PLANE_Z - FORCE_TASK_APPROACH_DEPTH)
+    return quintic(t, FORCE_TASK_APPROACH, start, end)
+
+
+def task_initial_zeta(q, dtype=None):
+    """Vehicle at the zero pose, joints at ``q`` (rad): the start of the Chapter 4 tasks."""
+    return jnp.concatenate([jnp.zeros(6, dtype), jnp.asarray(q, dtype)])

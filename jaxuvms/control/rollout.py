@@ -16,11 +16,23 @@ member is flagged and frozen at its last valid state, its metrics stop accumulat
 vmapped batch the other members are untouched. ``checkpoint=True`` wraps the per-step and the
 per-sample bodies in ``jax.checkpoint`` (two-level), so reverse-mode memory grows with
 ``n_steps / decimation + decimation`` instead of ``n_steps``.
+
+Task space and contact (Chapter 4), both optional and static:
+  ``output(plant, zeta, xi) -> y``: the tracked quantity, so that ``e = ref.pos - y`` (default:
+     ``zeta``; task space: the true end-effector position, 3 entries). Metrics and the sampled
+     ``zeta_d`` then have the size of ``y``, and ``ClosedLoop.y`` holds the samples of ``y``.
+  ``contact(contact_params, plant, zeta, xi) -> f_ee`` (3,): an inertial force on the
+     end-effector (e.g. ``dynamics.contact.end_effector_contact_force``), evaluated at the start
+     of each step and held over it, like ``tau``; it acts on the plant through
+     ``step(..., f_ee=...)``. Its value is the force sensor's measurement: a controller whose
+     ``update`` takes a keyword ``f_contact`` receives it (others, e.g. BS/NN/DL, feel it only
+     as a disturbance), and ``ClosedLoop.f_contact`` holds its samples.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 from typing import Any, NamedTuple
 
 import jax
@@ -34,7 +46,7 @@ DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member 
 
 
 class Metrics(NamedTuple):
-    """Per-coordinate (9,) metrics over the valid steps."""
+    """Per-coordinate metrics over the valid steps: (9,), or the size of ``output``."""
 
     ise: jax.Array  # sum e^2 dt, rad^2 s or m^2 s
     iae: jax.Array  # sum |e| dt
@@ -63,6 +75,8 @@ class ClosedLoop(NamedTuple):
     final_controller: Any
     diverged: jax.Array  # () bool
     diverged_step: jax.Array  # () int, first rejected step (n_steps when none)
+    y: Any = None  # (n, d) tracked output at the sample, when ``output`` is given
+    f_contact: Any = None  # (n, 3) contact force on the end-effector, when ``contact`` is given
 
 
 def _accumulate(acc: _Accumulator, e, tau, dt, valid) -> _Accumulator:
@@ -88,33 +102,43 @@ def _select(keep_new, new, old):
 
 @functools.partial(
     jax.jit,
-    static_argnames=("controller", "n_steps", "reference", "decimation", "checkpoint", "method"),
+    static_argnames=("controller", "n_steps", "reference", "decimation", "checkpoint", "method",
+                     "output", "contact"),
 )
 def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant: UVMSParams,
                 state0: State, n_steps: int, dt=DEFAULT_DT, reference=joint_task,
                 decimation: int = 1, checkpoint: bool = False, max_abs=DEFAULT_MAX_ABS,
-                method: str = "rk4") -> ClosedLoop:
+                method: str = "rk4", output=None, contact=None,
+                contact_params=None) -> ClosedLoop:
     """Simulate ``n_steps`` steps of the closed loop; see the module docstring.
 
     ``controller`` (a ``Controller``), ``reference`` (``reference(k, dt) -> Reference``),
-    ``n_steps``, ``decimation``, ``checkpoint`` and ``method`` are static. Differentiable in
-    ``ctrl_params``, ``nominal``, ``plant`` and ``state0``; vmap it over any of them.
+    ``n_steps``, ``decimation``, ``checkpoint``, ``method``, ``output`` and ``contact`` are
+    static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
+    ``contact_params``; vmap it over any of them.
     """
     if n_steps % decimation:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
     dtype = state0.zeta.dtype
     dt = jnp.asarray(dt, dtype)  # t = k dt in the state's precision (float32 runs stay float32)
     zeros = jnp.zeros(9, dtype)
+    measures = contact is not None and "f_contact" in inspect.signature(
+        controller.update).parameters
 
     def one(carry, k):
         state, cstate, acc, alive = carry
         ref = reference(k, dt)
-        cnew, tau = controller.update(ctrl_params, cstate, nominal, state.zeta, state.xi, ref, dt)
-        new = step(plant, state, tau, dt, method=method)
+        y = state.zeta if output is None else output(plant, state.zeta, state.xi)
+        f_ee = None if contact is None else contact(contact_params, plant, state.zeta, state.xi)
+        sensed = {"f_contact": f_ee} if measures else {}
+        cnew, tau = controller.update(ctrl_params, cstate, nominal, state.zeta, state.xi, ref, dt,
+                                      **sensed)
+        new = step(plant, state, tau, dt, f_ee=f_ee, method=method)
         valid = alive & state_is_valid(new, max_abs) & all_finite((tau, cnew))
-        acc = _accumulate(acc, ref.pos - state.zeta, tau, dt, valid)
+        acc = _accumulate(acc, ref.pos - y, tau, dt, valid)
         carry = (_select(valid, new, state), _select(valid, cnew, cstate), acc, valid)
-        return carry, (state.zeta, state.xi, ref.pos, tau)
+        return carry, (state.zeta, state.xi, ref.pos, tau,
+                       None if output is None else y, f_ee)
 
     def one_unsampled(carry, k):
         return one(carry, k)[0], None
@@ -131,10 +155,12 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
     if checkpoint:
         block = jax.checkpoint(block)
 
-    acc0 = _Accumulator(zeros, zeros, zeros, zeros, jnp.zeros((), jnp.int32))
+    e0 = jnp.zeros(jnp.shape(reference(0, dt).pos), dtype)
+    acc0 = _Accumulator(e0, e0, e0, zeros, jnp.zeros((), jnp.int32))
     carry0 = (state0, controller.init(ctrl_params), acc0, jnp.asarray(True))
     k_samples = jnp.arange(n_steps // decimation) * decimation
-    (final, cfinal, acc, alive), (zeta, xi, zeta_d, tau) = jax.lax.scan(block, carry0, k_samples)
+    (final, cfinal, acc, alive), (zeta, xi, zeta_d, tau, y, f_contact) = jax.lax.scan(
+        block, carry0, k_samples)
     return ClosedLoop(
         t=step_time(k_samples, dt),
         zeta=zeta, xi=xi, zeta_d=zeta_d, tau=tau,
@@ -143,4 +169,6 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
         final_controller=cfinal,
         diverged=~alive,
         diverged_step=acc.n_valid,
+        y=y,
+        f_contact=f_contact,
     )
