@@ -8,8 +8,9 @@ Every controller runs the joint task of Sec. 3.4.2 (vehicle holds the zero pose,
   current along inertial x that no controller knows;
 - ``matched``: nominal model = plant, still water.
 
-The members of one controller (both mismatches, and for DL the printed ``mu = 150`` variant)
-run as one vmapped ``closed_loop``. The findings of Sec. 3.5 are then measured on the sampled
+The members of one controller (both mismatches, for DL the printed ``mu = 150`` variant, and
+with ``gains_file`` the gains read from it, e.g. tuned by ``jaxuvms tune``, under the default
+mismatch) run as one vmapped ``closed_loop``. The findings of Sec. 3.5 are then measured on the sampled
 trajectories (``assess_findings``) with fixed, stated criteria; nothing is tuned to make them
 hold. The default horizon is two periods of (3.85) (40 s): whether "similar tracking errors
 occur in every period" can only be judged over two.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +38,7 @@ from jaxuvms.control import (
 from jaxuvms.control.references import JOINT_TASK_FREQUENCY
 from jaxuvms.control.sliding_mode import default_params as dl_default_params
 from jaxuvms.dynamics import DEFAULT_DT, State
+from jaxuvms.gains import load_gains
 from jaxuvms.simulate import COORDINATES, SampledRun
 
 PERIOD = 2 * np.pi / JOINT_TASK_FREQUENCY  # 20 s, the period of (3.85)
@@ -49,6 +52,7 @@ class JointTaskConfig(SampledRun):
     sample_rate: float = 100.0  # Hz of the stored trajectories
     controllers: tuple = JOINT_CONTROLLERS
     printed_mu_variant: bool = True  # also run DL with the printed mu = 150
+    gains_file: str | None = None  # jaxuvms-gains/1 JSON: also run its controllers' gains
 
     def validate(self):
         checks = [
@@ -56,6 +60,8 @@ class JointTaskConfig(SampledRun):
             ("dt", 0 < self.dt <= 0.01, "in (0, 0.01] s"),
             ("sample_rate", 0 < self.sample_rate <= 1 / self.dt, f"in (0, {1 / self.dt:g}] Hz"),
         ]
+        if self.gains_file is not None:
+            checks.append(("gains_file", Path(self.gains_file).is_file(), "an existing file"))
         self._check(checks)
         unknown = [c for c in self.controllers if c not in JOINT_CONTROLLERS]
         if unknown or not self.controllers:
@@ -64,7 +70,7 @@ class JointTaskConfig(SampledRun):
         return self
 
 
-def _members(name: str, config: JointTaskConfig, dtype):
+def _members(name: str, config: JointTaskConfig, dtype, file_gains: dict):
     """(label, mismatch, controller params) of every run of controller ``name``."""
     controller = CONTROLLERS[name]
     members = [(name, "default", controller.default_params(dtype)),
@@ -72,6 +78,8 @@ def _members(name: str, config: JointTaskConfig, dtype):
     if name == "DL" and config.printed_mu_variant:
         members.append((f"DL (mu={PRINTED_MU:g})", "default",
                         dl_default_params(dtype, mu=PRINTED_MU)))
+    if name in file_gains:
+        members.append((f"{name} (gains file)", "default", file_gains[name]))
     return members
 
 
@@ -82,12 +90,13 @@ def _stack(trees):
 def run_joint_task(config: JointTaskConfig = JointTaskConfig(), dtype=jnp.float64) -> dict:
     """Run every configured controller on the joint task; host (NumPy) results and findings."""
     config.validate()
+    file_gains = load_gains(config.gains_file, dtype) if config.gains_file else {}
     dt = jnp.asarray(config.dt, dtype)
     state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
     runs = []
     for name in config.controllers:
         controller = CONTROLLERS[name]
-        members = _members(name, config, dtype)
+        members = _members(name, config, dtype, file_gains)
         plants = [scenario_plant(m, dtype) for _, m, _ in members]
         nominals = [nominal_model(p, m) for p, (_, m, _) in zip(plants, members)]
         start = time.perf_counter()
@@ -265,7 +274,7 @@ def summary(result: dict) -> dict:
         "config": {"duration_s": cfg.n_steps * cfg.dt, "dt_s": cfg.dt,
                    "sample_rate_hz": 1.0 / (cfg.decimation * cfg.dt),
                    "controllers": list(cfg.controllers), "dtype": result["dtype"],
-                   "backend": result["backend"]},
+                   "backend": result["backend"], "gains_file": cfg.gains_file},
         "units": {"ise": "m^2 s or rad^2 s", "iae": "m s or rad s", "max_abs_error": "m or rad",
                   "rms_effort": "N or N m"},
         "runs": runs,
