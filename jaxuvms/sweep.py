@@ -1,0 +1,460 @@
+"""Monte Carlo robustness sweeps: the joint task under a sampled plant, per controller (issue 5).
+
+Every member ``i`` of a sweep is one closed loop (``jaxuvms.control.closed_loop``) of the joint
+task of Sec. 3.4.2 ((3.85), vehicle holding the zero pose) on the plant ``sample_ensemble`` draws
+for index ``i`` from an ``UncertaintySpec``, started from the sampled initial state. The
+controller keeps its fixed nominal model ``nominal_model(scenario_plant("default"), "default")``:
+it does not know the sampled truth. Only the in-loop metrics are kept (ISE, IAE, max |e|, RMS
+effort per coordinate, divergence flag and step), so memory per member is constant in the
+horizon.
+
+Engine. Members run in chunks of ``chunk``; each chunk is one jitted ``vmap`` of the closed
+loop, its member axis sharded over all local devices (``jax.sharding.Mesh`` with one axis,
+``NamedSharding(mesh, P("members"))``; gains and nominal model replicated). The last chunk is
+padded (copies of its last member, dropped afterwards), so every chunk has one shape and one
+compile. Draws are made on the host from the member index (``uncertainty.sample_unit``), so
+results do not depend on the chunk size or device count (tested to 1e-9 in float64).
+
+Chunk files. With an output folder, each finished chunk is written to
+``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) beside
+``manifest.json`` (spec, seed, members, horizon, dt, dtype, chunk, controllers, SHA-256 of each
+controller's gains). ``resume=True`` loads the chunks already there and runs the rest, so an
+interrupted sweep ends with the same numbers as an uninterrupted one; a folder whose manifest
+differs is refused with a ``ValueError`` naming the differing entries, and a folder that holds
+a sweep is never overwritten without ``resume``.
+
+Several hosts (``jax.distributed``). Members are independent, so no collective is needed
+until the report: start the same command on every host with a shared output folder, after
+``jax.distributed.initialize()`` (Slurm and Open MPI are detected; otherwise pass
+``coordinator_address``, ``num_processes`` and ``process_id``)::
+
+    import jax; jax.distributed.initialize()
+    from jaxuvms.sweep import SweepConfig, run_sweep
+    run_sweep(SweepConfig(members=65536), spec, out="/shared/sweep")
+
+Process ``p`` of ``P`` (``jax.process_index()``/``jax.process_count()``) runs the chunks ``c``
+with ``c % P == p`` on its own local devices (its slice of the member indices) and writes their
+files; a barrier (``multihost_utils.sync_global_devices``) then lets process 0 read every chunk
+and return the full result (the others return their part, ``complete=False``). Without
+``jax.distributed`` the same split is available explicitly: ``process_index``/
+``process_count`` arguments (job arrays), then one ``resume=True`` run merges the folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxuvms.control import CONTROLLERS, closed_loop, joint_task, nominal_model, scenario_plant
+from jaxuvms.control.rollout import DEFAULT_MAX_ABS
+from jaxuvms.dynamics import DEFAULT_DT
+from jaxuvms.uncertainty import MAX_INDEX, UncertaintySpec, default_spec, sample_ensemble
+
+FORMAT = "jaxuvms-sweep/1"
+DEFAULT_CONTROLLERS = ("BS", "NN", "DL")
+MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step")
+METHODS = ("rk4", "euler")
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """What one sweep runs; ``validate`` names the bad field and its allowed range."""
+
+    controllers: tuple = DEFAULT_CONTROLLERS
+    members: int = 64
+    first_index: int = 0  # members are indices first_index .. first_index + members - 1
+    duration: float = 10.0  # s of the joint task
+    dt: float = DEFAULT_DT  # s; BS and DL need <= 1 ms (SPEC section 5)
+    chunk: int = 64  # members per compiled batch (rounded up to a multiple of the devices)
+    dtype: str = "float64"
+    method: str = "rk4"
+    max_abs: float = DEFAULT_MAX_ABS  # divergence bound on |zeta|, |xi| entries
+
+    @property
+    def n_steps(self) -> int:
+        return max(1, int(round(self.duration / self.dt)))
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.members // self.chunk)
+
+    def validate(self) -> "SweepConfig":
+        def require(name, ok, allowed):
+            if not ok:
+                raise ValueError(f"{name}: must be {allowed}, got {getattr(self, name)!r}")
+
+        def is_int(v):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        names = tuple(CONTROLLERS)
+        require("controllers", bool(self.controllers) and all(c in names for c in
+                                                               self.controllers)
+                and len(set(self.controllers)) == len(self.controllers),
+                f"a non-empty list of distinct names from {names}")
+        require("members", is_int(self.members) and 1 <= self.members <= MAX_INDEX,
+                "an integer in [1, 2^30]")
+        require("first_index", is_int(self.first_index) and 0 <= self.first_index
+                and self.first_index + (self.members if is_int(self.members) else 0)
+                <= MAX_INDEX, "an integer >= 0 with first_index + members <= 2^30")
+        require("duration", isinstance(self.duration, (int, float)) and
+                math.isfinite(self.duration) and self.duration > 0, "> 0 s and finite")
+        require("dt", isinstance(self.dt, (int, float)) and 0 < self.dt <= 0.01,
+                "in (0, 0.01] s")
+        require("chunk", is_int(self.chunk) and 1 <= self.chunk <= 1 << 20,
+                "an integer in [1, 2^20]")
+        require("dtype", self.dtype in ("float32", "float64"), "'float32' or 'float64'")
+        require("method", self.method in METHODS, f"one of {METHODS}")
+        require("max_abs", isinstance(self.max_abs, (int, float)) and self.max_abs > 0,
+                "> 0")
+        return self
+
+
+def gains_digest(params) -> str:
+    """SHA-256 of a controller's parameters (every field as float64, in field order)."""
+    h = hashlib.sha256()
+    for name in params.__dataclass_fields__:
+        value = np.ascontiguousarray(np.asarray(getattr(params, name), np.float64))
+        h.update(name.encode())
+        h.update(str(value.shape).encode())
+        h.update(value.tobytes())
+    return h.hexdigest()
+
+
+def _controller_params(config: SweepConfig, gains: dict | None) -> dict:
+    gains = gains or {}
+    unknown = sorted(set(gains) - set(CONTROLLERS))
+    if unknown:
+        raise ValueError(f"gains: unknown controllers {unknown}; allowed {sorted(CONTROLLERS)}")
+    dtype = jnp.dtype(config.dtype)
+    return {name: gains[name] if name in gains else CONTROLLERS[name].default_params(dtype)
+            for name in config.controllers}
+
+
+def manifest(config: SweepConfig, spec: UncertaintySpec, params: dict) -> dict:
+    """What identifies a sweep's results (compared on resume)."""
+    cfg = dataclasses.asdict(config)
+    cfg["controllers"] = list(config.controllers)
+    cfg["n_steps"] = config.n_steps
+    return {
+        "format": FORMAT,
+        "scenario": "joint task, Sec. 3.4.2, (3.85); nominal model "
+                    "nominal_model(scenario_plant('default'), 'default')",
+        "config": cfg,
+        "spec": spec.to_dict(),
+        "gains_sha256": {name: gains_digest(p) for name, p in params.items()},
+    }
+
+
+def _normalised(doc: dict) -> dict:
+    return json.loads(json.dumps(doc))
+
+
+def _manifest_differences(old: dict, new: dict, prefix="") -> list[str]:
+    diffs = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            diffs += _manifest_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            diffs.append(f"{prefix}{key}: folder has {a!r}, this run has {b!r}")
+    return diffs
+
+
+def _prepare_folder(out: Path, doc: dict, resume: bool):
+    path = out / "manifest.json"
+    if path.exists():
+        if not resume:
+            raise ValueError(f"out: {out} already holds a sweep (manifest.json); pass resume "
+                             "(--resume) to continue it, or choose another folder")
+        old = json.loads(path.read_text())
+        diffs = _manifest_differences(old.get("identity", {}), _normalised(doc))
+        if diffs:
+            raise ValueError(f"resume: {out} holds a different sweep; differing entries: "
+                             + "; ".join(diffs))
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    info = {"jax": jax.__version__, "backend": jax.default_backend(),
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    _atomic_write_text(path, json.dumps({"identity": doc, "info": info}, indent=2) + "\n")
+
+
+def _atomic_write_text(path: Path, text: str):
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _chunk_path(out: Path, controller: str, c: int) -> Path:
+    return out / "chunks" / controller / f"chunk_{c:06d}.npz"
+
+
+def _save_chunk(path: Path, arrays: dict):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _load_chunk(path: Path, indices: np.ndarray) -> dict:
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    if not np.array_equal(arrays.get("indices"), indices):
+        raise ValueError(f"resume: {path} holds members {arrays.get('indices')!r}, expected "
+                         f"{indices[0]}..{indices[-1]}; the folder is inconsistent")
+    return arrays
+
+
+@functools.lru_cache(maxsize=None)
+def _chunk_function(controller, n_steps: int, method: str):
+    """jit of the closed loop vmapped over (plant, state0); metrics only (decimation n_steps)."""
+
+    def run(ctrl_params, nominal, plant, state0, dt, max_abs):
+        def member(p, s):
+            res = closed_loop(controller, ctrl_params, nominal, p, s, n_steps, dt, joint_task,
+                              decimation=n_steps, max_abs=max_abs, method=method)
+            return res.metrics, res.diverged, res.diverged_step
+
+        return jax.vmap(member)(plant, state0)
+
+    return jax.jit(run)
+
+
+def _pad(tree, size: int):
+    """Pad the leading axis of every leaf to ``size`` with copies of its last entry."""
+    def pad(x):
+        x = jnp.asarray(x)
+        extra = size - x.shape[0]
+        return x if extra == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], extra, 0)])
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def assigned_chunks(n_chunks: int, process_index: int, process_count: int) -> list[int]:
+    """Chunks of process ``process_index`` of ``process_count``: ``c % count == index``."""
+    if not (isinstance(process_count, int) and process_count >= 1):
+        raise ValueError(f"process_count: must be an integer >= 1, got {process_count!r}")
+    if not (isinstance(process_index, int) and 0 <= process_index < process_count):
+        raise ValueError(f"process_index: must be an integer in [0, {process_count - 1}], got "
+                         f"{process_index!r}")
+    return list(range(process_index, n_chunks, process_count))
+
+
+def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None = None,
+              gains: dict | None = None, out=None, resume: bool = False,
+              max_chunks: int | None = None, process_index: int | None = None,
+              process_count: int | None = None, devices=None, progress: bool = True) -> dict:
+    """Run (or continue) a sweep; see the module docstring.
+
+    ``gains``: ``{controller name: params}`` (e.g. from ``jaxuvms.gains.load_gains``); the
+    others use their ``default_params``. ``max_chunks``: stop after running this many new
+    chunks (a sweep split over sessions; with ``out``, continue later with ``resume``).
+    Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
+    {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
+    "diverged_step"}}, "timing": {...}}``; when incomplete, ``members`` holds what this
+    process has (in member order).
+    """
+    config.validate()
+    spec = default_spec() if spec is None else spec
+    if not isinstance(spec, UncertaintySpec):
+        raise ValueError(f"spec: must be an UncertaintySpec, got {type(spec).__name__}")
+    if max_chunks is not None and not (isinstance(max_chunks, int) and max_chunks >= 0):
+        raise ValueError(f"max_chunks: must be an integer >= 0, got {max_chunks!r}")
+    if resume and out is None:
+        raise ValueError("resume: needs an output folder (out)")
+    multihost = process_index is None and process_count is None and jax.process_count() > 1
+    if process_index is None and process_count is None:
+        process_index, process_count = jax.process_index(), jax.process_count()
+    elif process_index is None or process_count is None:
+        raise ValueError("process_index and process_count: give both or neither")
+    if process_count > 1 and out is None:
+        raise ValueError("out: a sweep split over processes needs a shared output folder")
+    dtype = jnp.dtype(config.dtype)
+    params = _controller_params(config, gains)
+    doc = manifest(config, spec, params)
+    out = None if out is None else Path(out)
+    if out is not None:
+        _prepare_folder(out, doc, resume)
+
+    devices = list(jax.local_devices() if devices is None else devices)
+    mesh = jax.sharding.Mesh(np.array(devices), ("members",))
+    batched = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("members"))
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    padded = -(-config.chunk // len(devices)) * len(devices)
+    nominal = jax.device_put(nominal_model(scenario_plant("default", dtype), "default"),
+                             replicated)
+    dt = jax.device_put(jnp.asarray(config.dt, dtype), replicated)
+    max_abs = jax.device_put(jnp.asarray(config.max_abs, dtype), replicated)
+    all_indices = config.first_index + np.arange(config.members, dtype=np.int64)
+    chunks = [all_indices[c * config.chunk:(c + 1) * config.chunk]
+              for c in range(config.n_chunks)]
+    mine = assigned_chunks(config.n_chunks, process_index, process_count)
+
+    results = {name: {} for name in config.controllers}
+    timing = {"devices": len(devices), "padded_chunk": padded, "per_controller": {}}
+    budget = math.inf if max_chunks is None else max_chunks
+    stopped = False
+    for name in config.controllers:
+        controller = CONTROLLERS[name]
+        fn = _chunk_function(controller, config.n_steps, config.method)
+        cparams = jax.device_put(params[name], replicated)
+        todo = [c for c in mine if out is None or not _chunk_path(out, name, c).exists()]
+        ran, run_seconds, first_seconds, started = 0, 0.0, None, time.perf_counter()
+        for c in mine:
+            path = None if out is None else _chunk_path(out, name, c)
+            if path is not None and path.exists():
+                results[name][c] = _load_chunk(path, chunks[c])
+                continue
+            if ran >= budget:
+                stopped = True
+                break
+            t0 = time.perf_counter()
+            ens = sample_ensemble(spec, chunks[c], dtype)
+            plant = jax.device_put(_pad(ens.plant, padded), batched)
+            state0 = jax.device_put(_pad(ens.state0, padded), batched)
+            metrics, diverged, diverged_step = jax.device_get(
+                fn(cparams, nominal, plant, state0, dt, max_abs))
+            n = len(chunks[c])
+            arrays = {"indices": chunks[c], "unit": ens.unit,
+                      "ise": metrics.ise[:n], "iae": metrics.iae[:n],
+                      "max_abs_error": metrics.max_abs_error[:n],
+                      "rms_effort": metrics.rms_effort[:n],
+                      "diverged": diverged[:n], "diverged_step": diverged_step[:n]}
+            arrays = {k: np.asarray(v) for k, v in arrays.items()}
+            if path is not None:
+                _save_chunk(path, arrays)
+            results[name][c] = arrays
+            seconds = time.perf_counter() - t0
+            ran += 1
+            if first_seconds is None:
+                first_seconds = seconds
+            else:
+                run_seconds += seconds
+            if progress:
+                _progress(name, ran, len(todo), n, seconds, time.perf_counter() - started,
+                          int(np.sum(arrays["diverged"])))
+        budget -= ran
+        timing["per_controller"][name] = {
+            "chunks_run": ran,
+            "first_chunk_s_including_compile": first_seconds,
+            "member_steps_per_s_after_first_chunk":
+                (ran - 1) * config.chunk * config.n_steps / run_seconds
+                if ran > 1 and run_seconds > 0 else None,
+        }
+        if stopped:
+            break
+
+    if multihost and out is not None:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("jaxuvms sweep chunks written")
+        if process_index == 0:  # read every chunk the other processes wrote
+            for name in config.controllers:
+                for c in range(config.n_chunks):
+                    path = _chunk_path(out, name, c)
+                    if c not in results[name] and path.exists():
+                        results[name][c] = _load_chunk(path, chunks[c])
+    complete = all(len(results[name]) == config.n_chunks for name in config.controllers)
+    members = {}
+    for name, by_chunk in results.items():
+        if by_chunk:
+            parts = [by_chunk[c] for c in sorted(by_chunk)]
+            members[name] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return {"complete": complete, "config": config, "spec": spec, "manifest": doc,
+            "members": members, "timing": timing}
+
+
+def _progress(name, done, total, n, seconds, elapsed, diverged):
+    rate = n / seconds if seconds > 0 else float("inf")
+    eta = (total - done) * elapsed / done if done else float("nan")
+    print(f"sweep {name}: chunk {done}/{total}, {n} members in {seconds:.1f} s "
+          f"({rate:.1f} members/s), {diverged} diverged, ETA {eta:.0f} s",
+          file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- command line
+
+def add_sweep_parser(sub):
+    """Register ``jaxuvms sweep`` on the CLI's subparsers."""
+    p = sub.add_parser("sweep", help="Monte Carlo robustness sweep of the joint task "
+                                     "(BS, NN, DL under the default uncertainty)")
+    p.add_argument("--out", default="runs/sweep", help="output folder (chunks, manifest, report)")
+    p.add_argument("--members", type=int, default=SweepConfig.members,
+                   help="ensemble size (default %(default)s)")
+    p.add_argument("--first-index", type=int, default=0,
+                   help="index of the first member (e.g. 1000000 for a held-out ensemble)")
+    p.add_argument("--controller", nargs="+", choices=tuple(CONTROLLERS),
+                   default=list(DEFAULT_CONTROLLERS), help="controllers to sweep")
+    p.add_argument("--spec", type=Path, default=None,
+                   help="uncertainty spec (TOML); default: the built-in default_spec()")
+    p.add_argument("--seed", type=int, default=None,
+                   help="override the spec's sampling seed")
+    p.add_argument("--sampler", choices=("sobol", "lhs", "random"), default=None,
+                   help="override the spec's sampling method")
+    p.add_argument("--duration", type=float, default=SweepConfig.duration,
+                   help="seconds of the joint task (default %(default)s)")
+    p.add_argument("--dt", type=float, default=SweepConfig.dt, help="step in seconds")
+    p.add_argument("--chunk", type=int, default=SweepConfig.chunk,
+                   help="members per compiled batch (default %(default)s)")
+    p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    p.add_argument("--gains", type=Path, default=None,
+                   help="gains file (jaxuvms-gains/1 JSON) for the controllers it names")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep in --out (its manifest must match)")
+    p.add_argument("--max-chunks", type=int, default=None,
+                   help="stop after this many new chunks (continue later with --resume)")
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+def cmd_sweep(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", args.dtype == "float64")
+    from jaxuvms.sweep_report import summarize, write_sweep_report
+
+    try:
+        spec = default_spec() if args.spec is None else UncertaintySpec.from_toml(args.spec)
+        if args.seed is not None or args.sampler is not None:
+            spec = dataclasses.replace(spec, seed=spec.seed if args.seed is None else args.seed,
+                                       method=args.sampler or spec.method)
+        config = SweepConfig(controllers=tuple(args.controller), members=args.members,
+                             first_index=args.first_index, duration=args.duration, dt=args.dt,
+                             chunk=min(args.chunk, args.members) if args.chunk >= 1
+                             else args.chunk, dtype=args.dtype).validate()
+        gains = None
+        if args.gains is not None:
+            from jaxuvms.gains import load_gains
+
+            gains = {k: v for k, v in load_gains(args.gains, jnp.dtype(args.dtype)).items()
+                     if k in config.controllers}
+        result = run_sweep(config, spec, gains, out=args.out, resume=args.resume,
+                           max_chunks=args.max_chunks)
+    except (ValueError, OSError) as exc:
+        print(f"jaxuvms sweep: {exc}", file=sys.stderr)
+        return 2
+    if not result["complete"]:
+        print(f"sweep stopped before the end (--max-chunks); continue with --resume --out "
+              f"{args.out}", file=sys.stderr)
+        return 0
+    summary = summarize(result)
+    written = write_sweep_report(result, summary, Path(args.out))
+    for name, s in summary["controllers"].items():
+        tot = s["ise_total"]
+        fail = s["failure"]
+        print(f"{name:>10}: total ISE mean {tot['mean']:.3e}, P95 {tot['p95']:.3e}, "
+              f"CVaR0.9 {tot['cvar_0.9']:.3e}; diverged {fail['failures']}/{fail['members']} "
+              f"(95% Wilson [{fail['wilson_95'][0]:.3f}, {fail['wilson_95'][1]:.3f}])")
+    for path in written:
+        print(f"  wrote {path}")
+    return 0

@@ -1,0 +1,342 @@
+"""Statistics and outputs of a Monte Carlo sweep (issue 5, item 3).
+
+Per member (``members.csv``, ``members_<controller>.npz``): the factor draws, ISE/IAE/max |e|/RMS
+effort per coordinate, total ISE (sum over the nine coordinates, m^2 s and rad^2 s added as in
+the reproduce report), joint ISE (q1..q3), total RMS effort ``sqrt(sum_j rms_j^2)`` (RMS of
+|tau|), the divergence flag and time.
+
+Summary per controller (``summary.json``, ``report.md``), over the members that did not diverge
+(a diverged member is frozen at its last valid state, so its ISE is truncated and would flatter
+the statistics; it counts as a failure instead):
+
+- mean, std (ddof 1), P50/P90/P95/P99 (linear interpolation between order statistics, NumPy's
+  default), max with the draws of the worst member, CVaR(0.9) = ``VaR + E[(X - VaR)+] / (1 -
+  alpha)`` with VaR the empirical alpha-quantile (Rockafellar & Uryasev 2000; the mean of the
+  worst 10% when 10% of the sample is a whole number of members);
+- failure probability ``k / n`` (``k`` diverged members of ``n``) with the 95% Wilson score
+  interval and the exact (Clopper-Pearson) interval;
+- first-order sensitivity of the total ISE to each factor. Estimator: the bias-corrected
+  correlation ratio on the sample itself (no extra design). The unit-cube coordinate of factor
+  ``i`` is cut into ``B`` equiprobable bins (``B`` the power of two nearest ``sqrt(n)``, at least
+  2; on a Sobol' sample of 2^m members every bin then holds the same count), and
+  ``S_i = (SS_between - (B - 1) MS_within) / SS_total`` (ANOVA epsilon-squared, which removes the
+  ``(B - 1)/(n - 1)`` upward bias of the plain ratio ``SS_between / SS_total`` under independent
+  draws: methods "random" and "lhs"). On a scrambled Sobol' sample the bin means are far less
+  noisy than under independent draws (a factor without effect gave SS_between ~ 0, so the
+  correction went to -(B - 1)/(n - B)), and the plain ratio is used. It estimates
+  ``Var(E[Y | X_i]) / Var(Y)`` for independent factors, catches non-monotonic effects, and is
+  noisy at small ``n`` (standard error ~ ``1/sqrt(n)``); Spearman's rank correlation is reported
+  beside it (signed, monotonic effects only). Needs at least 16 finite members.
+
+Figures (matplotlib optional, as in ``report.py``): histogram and box plot of the total ISE per
+controller.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from jaxuvms.simulate import COORDINATES
+from jaxuvms.uncertainty import factor_values
+
+QUANTILES = (50, 90, 95, 99)
+CVAR_ALPHA = 0.9
+MIN_SENSITIVITY_MEMBERS = 16
+
+
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``."""
+    from scipy import stats
+
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"k, n: need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    z = stats.norm.ppf(0.5 + confidence / 2)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def exact_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Clopper-Pearson (exact) interval of a binomial proportion ``k / n``."""
+    from scipy import stats
+
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"k, n: need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    a = 1 - confidence
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def cvar(x, alpha: float = CVAR_ALPHA) -> float:
+    """Conditional value at risk: ``VaR + E[(X - VaR)+] / (1 - alpha)``, VaR the empirical
+    ``alpha``-quantile (smallest x with F(x) >= alpha)."""
+    x = np.sort(np.asarray(x, np.float64))
+    if x.size == 0 or not 0 < alpha < 1:
+        raise ValueError(f"cvar: need a non-empty sample and alpha in (0, 1), got "
+                         f"{x.size} values, alpha={alpha}")
+    var = x[max(0, math.ceil(alpha * x.size - 1e-12) - 1)]
+    return float(var + np.mean(np.maximum(x - var, 0.0)) / (1 - alpha))
+
+
+def _bins(n: int) -> int:
+    return max(2, 2 ** int(round(math.log2(math.sqrt(n)))))
+
+
+def first_order_sensitivity(unit, y, bins: int | None = None,
+                            bias_correction: bool = True) -> np.ndarray:
+    """Correlation ratio of ``y`` on each column of ``unit`` (module doc), bias-corrected for
+    independent draws (``bias_correction``), plain for a scrambled Sobol' sample."""
+    unit = np.asarray(unit, np.float64)
+    y = np.asarray(y, np.float64)
+    n = y.size
+    if unit.shape[0] != n or n < 4:
+        raise ValueError(f"sensitivity: need >= 4 members and one row of unit per member, "
+                         f"got {unit.shape} and {n}")
+    b = _bins(n) if bins is None else bins
+    total = np.sum((y - y.mean()) ** 2)
+    out = np.zeros(unit.shape[1])
+    if total == 0:
+        return out
+    for j in range(unit.shape[1]):
+        label = np.minimum((unit[:, j] * b).astype(int), b - 1)
+        count = np.bincount(label, minlength=b)
+        sums = np.bincount(label, weights=y, minlength=b)
+        used = count > 0
+        means = sums[used] / count[used]
+        between = np.sum(count[used] * (means - y.mean()) ** 2)
+        within = total - between
+        groups = int(used.sum())
+        penalty = (groups - 1) * within / max(n - groups, 1) if bias_correction else 0.0
+        out[j] = (between - penalty) / total
+    return out
+
+
+def rank_correlation(x, y) -> np.ndarray:
+    """Spearman's rank correlation of ``y`` with each column of ``x``."""
+    from scipy import stats
+
+    x = np.asarray(x, np.float64)
+    return np.array([stats.spearmanr(x[:, j], y).statistic if np.ptp(x[:, j]) > 0 else 0.0
+                     for j in range(x.shape[1])])
+
+
+def describe(x) -> dict:
+    """mean, std, quantiles, max, CVaR(0.9) of a finite sample."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        return {"n": 0}
+    d = {"n": int(x.size), "mean": float(x.mean()),
+         "std": float(x.std(ddof=1)) if x.size > 1 else 0.0, "min": float(x.min())}
+    d.update({f"p{q}": float(np.percentile(x, q)) for q in QUANTILES})
+    d["max"] = float(x.max())
+    d[f"cvar_{CVAR_ALPHA}"] = cvar(x, CVAR_ALPHA)
+    return d
+
+
+def member_columns(result: dict, name: str) -> dict:
+    """Per-member derived quantities of controller ``name``."""
+    m = result["members"][name]
+    dt = result["config"].dt
+    return {
+        "index": m["indices"],
+        "values": factor_values(result["spec"], m["unit"]),
+        "ise_total": m["ise"].sum(axis=1),
+        "ise_joints": m["ise"][:, 6:].sum(axis=1),
+        "rms_effort_total": np.sqrt(np.sum(m["rms_effort"] ** 2, axis=1)),
+        "diverged": m["diverged"].astype(bool),
+        "diverged_at_s": np.where(m["diverged"], m["diverged_step"] * dt, np.nan),
+    }
+
+
+def summarize(result: dict) -> dict:
+    """JSON-ready summary of a complete sweep (module docstring)."""
+    if not result["complete"]:
+        raise ValueError("summarize: the sweep is incomplete; resume it first")
+    spec, config = result["spec"], result["config"]
+    names = list(spec.names)
+    controllers = {}
+    for name in config.controllers:
+        col = member_columns(result, name)
+        m = result["members"][name]
+        ok = ~col["diverged"]
+        n, k = int(col["diverged"].size), int(col["diverged"].sum())
+        s = {key: describe(col[key][ok]) for key in ("ise_total", "ise_joints",
+                                                      "rms_effort_total")}
+        s["ise_per_coordinate_mean"] = dict(zip(COORDINATES, m["ise"][ok].mean(0).tolist())) \
+            if ok.any() else None
+        if ok.any():
+            worst = int(np.flatnonzero(ok)[np.argmax(col["ise_total"][ok])])
+            s["worst_member"] = {
+                "index": int(col["index"][worst]), "ise_total": float(col["ise_total"][worst]),
+                "draws": dict(zip(names, col["values"][worst].tolist())),
+            }
+        s["failure"] = {"criterion": f"diverged (non-finite, |zeta| or |xi| entry >= "
+                                     f"{config.max_abs:g}, gimbal lock)",
+                        "members": n, "failures": k, "probability": k / n,
+                        "wilson_95": list(wilson_interval(k, n)),
+                        "exact_95": list(exact_interval(k, n))}
+        if k:
+            s["failure"]["diverged_members"] = col["index"][col["diverged"]].tolist()[:50]
+        if ok.sum() >= MIN_SENSITIVITY_MEMBERS:
+            y = col["ise_total"][ok]
+            s["sensitivity_ise_total"] = {
+                "estimator": "bias-corrected correlation ratio on equiprobable bins of each "
+                             f"factor's unit coordinate ({_bins(int(ok.sum()))} bins); Spearman "
+                             "rank correlation beside it",
+                "bias_corrected": spec.method != "sobol",
+                "first_order": dict(zip(names, first_order_sensitivity(
+                    m["unit"][ok], y, bias_correction=spec.method != "sobol").tolist())),
+                "spearman": dict(zip(names, rank_correlation(col["values"][ok], y).tolist())),
+            }
+        controllers[name] = s
+    return {
+        "scenario": result["manifest"]["scenario"],
+        "config": result["manifest"]["config"],
+        "spec": result["manifest"]["spec"],
+        "gains_sha256": result["manifest"]["gains_sha256"],
+        "units": {"ise": "m^2 s or rad^2 s (total: the sum of the nine)",
+                  "rms_effort": "N or N m (total: sqrt of the sum of squares)"},
+        "statistics_over": "members that did not diverge; diverged members count as failures",
+        "controllers": controllers,
+        "timing": result["timing"],
+    }
+
+
+def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
+    """``summary.json``, ``members.csv``, ``members_<controller>.npz``, ``report.md``, figures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    path = out / "summary.json"
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+    written.append(path)
+    names = list(result["spec"].names)
+    path = out / "members.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["controller", "index", *names, *(f"ise_{c}" for c in COORDINATES),
+                    "ise_total", "ise_joints", *(f"rms_effort_{c}" for c in COORDINATES),
+                    "rms_effort_total", "diverged", "diverged_at_s"])
+        for name in result["config"].controllers:
+            col, m = member_columns(result, name), result["members"][name]
+            for i in range(col["index"].size):
+                w.writerow([name, int(col["index"][i]), *(f"{v:.9g}" for v in col["values"][i]),
+                            *(f"{v:.9g}" for v in m["ise"][i]), f"{col['ise_total'][i]:.9g}",
+                            f"{col['ise_joints'][i]:.9g}",
+                            *(f"{v:.9g}" for v in m["rms_effort"][i]),
+                            f"{col['rms_effort_total'][i]:.9g}", int(col["diverged"][i]),
+                            "" if not col["diverged"][i] else f"{col['diverged_at_s'][i]:.6g}"])
+    written.append(path)
+    for name in result["config"].controllers:
+        path = out / f"members_{name}.npz"
+        col = member_columns(result, name)
+        np.savez_compressed(path, factor_names=np.array(names), **result["members"][name],
+                            values=col["values"], ise_total=col["ise_total"],
+                            rms_effort_total=col["rms_effort_total"])
+        written.append(path)
+    figures = _figures(result, out)
+    written += figures
+    path = out / "report.md"
+    path.write_text(_markdown(summary, figures))
+    written.append(path)
+    return written
+
+
+def _markdown(s: dict, figures: list) -> str:
+    cfg = s["config"]
+    lines = [
+        "# Monte Carlo sweep of the joint task",
+        "",
+        f"{cfg['members']} members (indices {cfg['first_index']}..."
+        f"{cfg['first_index'] + cfg['members'] - 1}), {cfg['duration']:g} s at dt = "
+        f"{cfg['dt']:g} s ({cfg['n_steps']} steps, {cfg['method']}, {cfg['dtype']}), "
+        f"{len(s['spec']['factors'])} uncertain factors sampled by {s['spec']['method']} "
+        f"(seed {s['spec']['seed']}). {s['scenario']}. Statistics over the members that did not "
+        "diverge; diverged members are failures.",
+        "",
+        "| controller | mean total ISE | std | P50 | P90 | P95 | P99 | max | CVaR0.9 | "
+        "RMS effort P95 | failures (95% Wilson) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, c in s["controllers"].items():
+        t, e, f = c["ise_total"], c["rms_effort_total"], c["failure"]
+        lo, hi = f["wilson_95"]
+        if t["n"]:
+            lines.append(f"| {name} | {t['mean']:.4g} | {t['std']:.3g} | {t['p50']:.4g} | "
+                         f"{t['p90']:.4g} | {t['p95']:.4g} | {t['p99']:.4g} | {t['max']:.4g} | "
+                         f"{t['cvar_0.9']:.4g} | {e['p95']:.4g} | {f['failures']}/{f['members']}"
+                         f" [{lo:.3f}, {hi:.3f}] |")
+        else:
+            lines.append(f"| {name} | (all diverged) | | | | | | | | | {f['failures']}/"
+                         f"{f['members']} [{lo:.3f}, {hi:.3f}] |")
+    for name, c in s["controllers"].items():
+        if "worst_member" in c:
+            w = c["worst_member"]
+            draws = ", ".join(f"{k} {v:.4g}" for k, v in w["draws"].items())
+            lines += ["", f"Worst {name} member: index {w['index']}, total ISE "
+                      f"{w['ise_total']:.4g}; draws: {draws}."]
+        if "sensitivity_ise_total" in c:
+            sens = c["sensitivity_ise_total"]
+            top = sorted(sens["first_order"].items(), key=lambda kv: -kv[1])[:5]
+            lines += [f"Largest first-order sensitivities of {name}'s total ISE: " + ", ".join(
+                f"{k} {v:.2f} (Spearman {sens['spearman'][k]:+.2f})" for k, v in top) + "."]
+    lines.append("")
+    if figures:
+        lines += [f"![{p.stem}]({p.name})" for p in figures] + [""]
+    else:
+        lines += ["(No figures: matplotlib is not installed; `pip install jaxuvms[plot]`.)", ""]
+    return "\n".join(lines)
+
+
+def _figures(result: dict, out: Path) -> list[Path]:
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    names = list(result["config"].controllers)
+    data = {}
+    for name in names:
+        col = member_columns(result, name)
+        data[name] = col["ise_total"][~col["diverged"]]
+    written = []
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name in names:
+        x = data[name]
+        if x.size:
+            positive = x[x > 0]
+            edges = np.geomspace(positive.min(), positive.max() * 1.0001, 30) \
+                if positive.size > 1 and positive.max() > positive.min() else 20
+            ax.hist(x, bins=edges, histtype="step", label=f"{name} (n={x.size})")
+    ax.set_xscale("log")
+    ax.set_xlabel("total ISE (m^2 s + rad^2 s)")
+    ax.set_ylabel("members")
+    ax.legend()
+    ax.set_title("Monte Carlo sweep: total ISE per controller")
+    path = out / "ise_histogram.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    shown = [n for n in names if data[n].size]
+    if shown:
+        ax.boxplot([data[n] for n in shown], whis=(5, 95))
+        ax.set_xticks(range(1, len(shown) + 1), shown)
+    ax.set_yscale("log")
+    ax.set_ylabel("total ISE (m^2 s + rad^2 s); whiskers P5-P95")
+    ax.set_title("Monte Carlo sweep: total ISE per controller")
+    path = out / "ise_boxplot.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
+    return written
