@@ -23,7 +23,8 @@ the statistics; it counts as a failure instead):
   ``(B - 1)/(n - 1)`` upward bias of the plain ratio ``SS_between / SS_total`` under independent
   draws: methods "random" and "lhs"). On a scrambled Sobol' sample the bin means are far less
   noisy than under independent draws (a factor without effect gave SS_between ~ 0, so the
-  correction went to -(B - 1)/(n - B)), and the plain ratio is used. It estimates
+  correction went to -(B - 1)/(n - B)), and the plain ratio is used; it is then biased upwards
+  by at most about ``noise_level_iid = (B - 1)/(n - 1)``, reported beside it. It estimates
   ``Var(E[Y | X_i]) / Var(Y)`` for independent factors, catches non-monotonic effects, and is
   noisy at small ``n`` (standard error ~ ``1/sqrt(n)``); Spearman's rank correlation is reported
   beside it (signed, monotonic effects only). Needs at least 16 finite members.
@@ -187,10 +188,14 @@ def summarize(result: dict) -> dict:
         if ok.sum() >= MIN_SENSITIVITY_MEMBERS:
             y = col["ise_total"][ok]
             s["sensitivity_ise_total"] = {
-                "estimator": "bias-corrected correlation ratio on equiprobable bins of each "
-                             f"factor's unit coordinate ({_bins(int(ok.sum()))} bins); Spearman "
-                             "rank correlation beside it",
+                "estimator": "correlation ratio Var(E[ISE | bin of the factor's unit "
+                             f"coordinate]) / Var(ISE), {_bins(int(ok.sum()))} equiprobable bins, "
+                             "bias-corrected (epsilon-squared) unless the sample is Sobol'; "
+                             "noise_level_iid = (B - 1)/(n - 1) is the plain ratio's expected value "
+                             "for a factor without effect under independent draws; Spearman rank "
+                             "correlation beside it",
                 "bias_corrected": spec.method != "sobol",
+                "noise_level_iid": (_bins(int(ok.sum())) - 1) / (int(ok.sum()) - 1),
                 "first_order": dict(zip(names, first_order_sensitivity(
                     m["unit"][ok], y, bias_correction=spec.method != "sobol").tolist())),
                 "spearman": dict(zip(names, rank_correlation(col["values"][ok], y).tolist())),
@@ -286,7 +291,9 @@ def _markdown(s: dict, figures: list) -> str:
             sens = c["sensitivity_ise_total"]
             top = sorted(sens["first_order"].items(), key=lambda kv: -kv[1])[:5]
             lines += [f"Largest first-order sensitivities of {name}'s total ISE: " + ", ".join(
-                f"{k} {v:.2f} (Spearman {sens['spearman'][k]:+.2f})" for k, v in top) + "."]
+                f"{k} {v:.2f} (Spearman {sens['spearman'][k]:+.2f})" for k, v in top)
+                + f" (a factor without effect reads up to ~{sens['noise_level_iid']:.2f} at this "
+                "sample size)."]
     lines.append("")
     if figures:
         lines += [f"![{p.stem}]({p.name})" for p in figures] + [""]

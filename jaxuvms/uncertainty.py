@@ -463,8 +463,8 @@ def default_spec(seed: int = 0, method: str = "sobol") -> UncertaintySpec:
     truncated to [0.5, 2]; vehicle volume normal N(1, 0.005) truncated to +-1.5% (1% of the
     volume is 18.5 N of buoyancy against a net weight of ~337 N), link volumes U(0.9, 1.1);
     current speed U(0.5, 1.5) times 0.2 m/s. Absolute: current heading U(-pi, pi) rad about
-    inertial z (any direction), vehicle initial position offsets N(0, 0.01 m) truncated to
-    +-3 cm, joint initial offsets U(-0.02, 0.02) rad.
+    inertial z (any direction); initial offsets, one factor per coordinate: vehicle x, y, z
+    N(0, 0.01 m) truncated to +-3 cm, joints q1..q3 U(-0.02, 0.02) rad. 19 factors.
     """
     F = Factor
     factors = (
@@ -483,9 +483,12 @@ def default_spec(seed: int = 0, method: str = "sobol") -> UncertaintySpec:
         F("current_speed", "current_speed", low=0.5, high=1.5),
         F("current_direction", "current_direction", low=-math.pi, high=math.pi,
           mode="absolute"),
-        F("vehicle_position0", "zeta0", "normal", mean=0.0, std=0.01, low=-0.03, high=0.03,
-          mode="absolute", index=(0, 1, 2)),
-        F("joint_angles0", "zeta0", low=-0.02, high=0.02, mode="absolute", index=(6, 7, 8)),
+    ) + tuple(
+        F(f"{c}0", "zeta0", "normal", mean=0.0, std=0.01, low=-0.03, high=0.03,
+          mode="absolute", index=(i,)) for i, c in enumerate("xyz")
+    ) + tuple(
+        F(f"q{j}0", "zeta0", low=-0.02, high=0.02, mode="absolute", index=(5 + j,))
+        for j in (1, 2, 3)
     )
     return UncertaintySpec(factors=factors, seed=seed, method=method)
 

@@ -155,7 +155,9 @@ def test_sampled_plants_follow_the_spec():
     np.testing.assert_array_equal(ens.plant.current[:, 2], 0.0)
     np.testing.assert_allclose(ens.plant.rho, np.full(6, 1000.0))  # unvaried fields copied
     zeta0 = np.asarray(joint_task_initial_zeta(jnp.float64))
-    np.testing.assert_allclose(ens.state0.zeta[:, 6:], zeta0[6:] + col["joint_angles0"][:, None])
+    np.testing.assert_allclose(ens.state0.zeta[:, 6:], zeta0[6:] + np.stack(
+        [col["q10"], col["q20"], col["q30"]], axis=1))
+    np.testing.assert_allclose(ens.state0.zeta[:, 2], col["z0"])
     np.testing.assert_allclose(ens.state0.zeta[:, 3:6], 0.0)
     np.testing.assert_array_equal(ens.state0.xi, 0.0)
     np.testing.assert_array_equal(ens.indices, np.arange(3, 9))
