@@ -19,8 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxuvms.control.fuzzy import firing_strengths, fuzzy_output
-from jaxuvms.control.interface import Controller, zeta_rate
-from jaxuvms.dynamics import velocity_transform
+from jaxuvms.control.interface import Controller, velocity_transform_times, zeta_rate
 
 
 @chex.dataclass(frozen=True, mappable_dataclass=False)
@@ -85,7 +84,7 @@ def update(params: BSParams, state: BSState, nominal, zeta, xi, reference, dt):
     del nominal
     zeta_dot = zeta_rate(zeta, xi)
     z1, z2 = backstepping_errors(params, zeta, zeta_dot, reference)
-    j_z2 = velocity_transform(zeta) @ z2
+    j_z2 = velocity_transform_times(zeta, z2)
     gamma_h = firing_strengths(zeta, params.fuzzy_centres, params.fuzzy_widths)  # H = x1 = zeta
     tau = control_law(params, z1, z2, j_z2, fuzzy_output(state.phi, gamma_h))
     phi = state.phi + dt * fuzzy_weight_rate(params, state.phi, gamma_h, j_z2)

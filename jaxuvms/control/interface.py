@@ -16,8 +16,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import velocity_transform
-from jaxuvms.dynamics.kinematics import coordinate_rates
+from jaxuvms.dynamics import nominal as fast
+from jaxuvms.dynamics import recursive
 
 
 class Controller(NamedTuple):
@@ -30,13 +30,22 @@ class Controller(NamedTuple):
 
 
 def zeta_rate(zeta, xi):
-    """``zeta_dot = (J_I^b)^-1 xi`` (2.11)."""
-    return coordinate_rates(zeta, xi)
+    """``zeta_dot = (J_I^b)^-1 xi`` (2.11), without forming the inverse (scalar form)."""
+    sin, cos = recursive.trig(recursive.entries(zeta))
+    return jnp.stack(recursive.coordinate_rates(recursive.entries(xi), sin, cos), -1)
 
 
-def velocity_transform_and_rate(zeta, zeta_dot):
-    """``J_I^b(zeta)`` (2.12) and its time derivative along ``zeta_dot``, exactly (forward mode)."""
-    return jax.jvp(velocity_transform, (zeta,), (zeta_dot,))
+def velocity_transform_times(zeta, v):
+    """``J_I^b(zeta) v`` (2.12), closed form (``dynamics.nominal``)."""
+    sin, cos = recursive.trig(recursive.entries(zeta))
+    return jnp.stack(fast.velocity_transform_times(sin, cos, recursive.entries(v)), -1)
+
+
+def velocity_transform_rate_times(zeta, zeta_dot, v):
+    """``(d/dt J_I^b) v`` along ``zeta_dot``, exactly (closed form, ``dynamics.nominal``)."""
+    e = recursive.entries
+    sin, cos = recursive.trig(e(zeta))
+    return jnp.stack(fast.velocity_transform_rate_times(sin, cos, e(zeta_dot), e(v)), -1)
 
 
 def all_finite(tree):

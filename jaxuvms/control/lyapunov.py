@@ -36,3 +36,16 @@ def pid_lyapunov_blocks(k_i, k_p, k_d, q):
     blocks = jax.vmap(pid_error_matrix)(k_i, k_p, k_d)
     q_block = q * jnp.eye(3, dtype=blocks.dtype)
     return jax.vmap(lambda e: solve_lyapunov(e, q_block))(blocks)
+
+
+def pid_lyapunov_last_row(k_i, k_p, k_d, q):
+    """Row 3 of each block of ``pid_lyapunov_blocks`` in closed form, ``(p13, p23, p33)``: (9, 3).
+
+    The row ``F^T P`` the NN law (3.54) needs, without a linear solve in the per-step law. With
+    ``a, b, c = k_i, k_p, k_d`` (Hurwitz: ``a, c > 0``, ``b c > a``) the six equations of
+    ``P E + E^T P = -q I`` give ``p13 = q / (2 a)``, ``p33 = q (a b + a + c) / (2 a (b c - a))``
+    and ``p23 = c p33 - q / 2`` (the bench law's ``pid_lyapunov_closed_form`` has all six).
+    """
+    p13 = q / (2.0 * k_i)
+    p33 = q * (k_i * k_p + k_i + k_d) / (2.0 * k_i * (k_p * k_d - k_i))
+    return jnp.stack([p13, k_d * p33 - 0.5 * q, p33], -1)

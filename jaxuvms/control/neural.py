@@ -8,8 +8,10 @@ With the transformed model (2.42)-(2.43), ``M_I = M J``, ``C_I = M J_dot + C J``
 
 ``e = zeta_d - zeta`` (3.34). ``C_I zeta_dot = M J_dot zeta_dot + C xi``, so tau is
 ``M (J a + J_dot zeta_dot) + h_bias(zeta, xi)`` with ``a`` the commanded acceleration and
-``h_bias = C xi + D + G`` from the nominal model. P is solved block-wise from the gains (one
-3x3 block per coordinate, SPEC section 5), differentiably.
+``h_bias = C xi + D + G`` from the nominal model: one inverse-dynamics (RNEA) pass,
+``dynamics.nominal.nominal_torque``, with ``J a``, ``J_dot zeta_dot`` in closed form. P is
+block-wise from the gains (one 3x3 block per coordinate, SPEC section 5); the law needs its
+last rows only, in closed form (``lyapunov.pid_lyapunov_last_row``), differentiably.
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ import jax.numpy as jnp
 
 from jaxuvms.control.interface import (
     Controller,
-    velocity_transform_and_rate,
+    velocity_transform_rate_times,
+    velocity_transform_times,
     zeta_rate,
 )
-from jaxuvms.control.lyapunov import pid_lyapunov_blocks
+from jaxuvms.control.lyapunov import pid_lyapunov_last_row
 from jaxuvms.control.rbf import rbf_features, rbf_output
-from jaxuvms.dynamics import mass_matrix_and_bias
+from jaxuvms.dynamics.nominal import nominal_torque
 
 
 @chex.dataclass(frozen=True, mappable_dataclass=False)
@@ -76,8 +79,8 @@ def error_state(int_e, e, e_dot):
 
 def lyapunov_feedback(params: NNParams, int_e, e, e_dot):
     """``F^T P x`` (9,): row 3 of each coordinate's P block times its (int e, e, e_dot)."""
-    p = pid_lyapunov_blocks(params.k_i, params.k_p, params.k_d, params.q)
-    return jnp.einsum("ij,ij->i", p[:, 2, :], jnp.stack([int_e, e, e_dot], axis=-1))
+    row = pid_lyapunov_last_row(params.k_i, params.k_p, params.k_d, params.q)
+    return row[:, 0] * int_e + row[:, 1] * e + row[:, 2] * e_dot
 
 
 def weight_rate(params: NNParams, h, ptf_x):
@@ -98,9 +101,10 @@ def update(params: NNParams, state: NNState, nominal, zeta, xi, reference, dt):
     h = rbf_features(error_state(state.int_e, e, e_dot), params.rbf_centres, params.rbf_widths)
     accel = commanded_acceleration(params, reference, state.int_e, e, e_dot,
                                    rbf_output(state.weights, h))  # (3.46)
-    jac, jac_dot = velocity_transform_and_rate(zeta, zeta_dot)
-    mass, bias = mass_matrix_and_bias(nominal, zeta, xi)
-    tau = mass @ (jac @ accel + jac_dot @ zeta_dot) + bias  # (3.33) + (3.39), (2.42)-(2.43)
+    # (3.33) + (3.39) with (2.42)-(2.43): M (J a + J_dot zeta_dot) + C xi + D + G, one RNEA pass
+    xi_dot = (velocity_transform_times(zeta, accel)
+              + velocity_transform_rate_times(zeta, zeta_dot, zeta_dot))
+    tau = nominal_torque(nominal, zeta, xi, xi, xi_dot)
     weights = state.weights + dt * weight_rate(
         params, h, lyapunov_feedback(params, state.int_e, e, e_dot))
     return NNState(int_e=state.int_e + dt * e, weights=weights), tau

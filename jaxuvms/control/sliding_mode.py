@@ -13,8 +13,9 @@ Inner (velocity) loop, with the SPEC correction of (3.60): ``omega_e = omega_d -
           + W^T h([e; omega_e])                                                (3.67)
     W_dot = gamma h s_n^T                                                      (3.73)
 
-``omega_d_dot`` is the exact time derivative of ``omega_d`` along the measured state (forward
-mode through J_I^b, the saturation and the reference), not a finite difference. The switching
+``omega_d_dot`` is the exact time derivative of ``omega_d`` along the measured state (J_I^b and
+its rate in closed form, forward mode through the saturation and the reference), not a finite
+difference. The nominal-model terms of (3.65) are one RNEA pass (``dynamics.nominal``). The switching
 law is ``sign`` (``DL``, as printed) or ``tanh(s / eps)`` (``DL_SMOOTH``, for gradients).
 Default ``mu = 50``, not the printed 150, which limit-cycles at 1 kHz (SPEC section 5).
 """
@@ -25,9 +26,14 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.control.interface import Controller, zeta_rate
+from jaxuvms.control.interface import (
+    Controller,
+    velocity_transform_rate_times,
+    velocity_transform_times,
+    zeta_rate,
+)
 from jaxuvms.control.rbf import rbf_features, rbf_output
-from jaxuvms.dynamics import coriolis_matrix, mass_matrix_and_bias, velocity_transform
+from jaxuvms.dynamics.nominal import nominal_torque
 
 PRINTED_MU = 150.0
 
@@ -85,22 +91,31 @@ def sat(s, c):
     return jnp.clip(s / c, -1.0, 1.0)
 
 
-def desired_velocity(params: DLParams, zeta, int_e, zeta_d, zeta_d_dot):
-    """``omega_d = J_I^b (zeta_d_dot + k_w e + rho_w sat(s_w, c_w))``, (3.76), (3.79), (3.81)."""
+def outer_velocity(params: DLParams, zeta, int_e, zeta_d, zeta_d_dot):
+    """``omega_dw = zeta_d_dot + k_w e + rho_w sat(s_w, c_w)``, (3.76), (3.79)."""
     e = zeta_d - zeta
     s_w = e + params.k_w * int_e
-    omega_dw = zeta_d_dot + params.k_w * e + params.rho_w * sat(s_w, params.c_w)
-    return velocity_transform(zeta) @ omega_dw
+    return zeta_d_dot + params.k_w * e + params.rho_w * sat(s_w, params.c_w)
+
+
+def desired_velocity(params: DLParams, zeta, int_e, zeta_d, zeta_d_dot):
+    """``omega_d = J_I^b omega_dw`` (3.81)."""
+    return velocity_transform_times(zeta, outer_velocity(params, zeta, int_e, zeta_d, zeta_d_dot))
 
 
 def desired_velocity_and_rate(params: DLParams, zeta, zeta_dot, int_e, reference):
-    """``omega_d`` and its exact time derivative: d(int e)/dt = e, d zeta_d/dt = zeta_d_dot."""
+    """``omega_d`` and its exact time derivative (d(int e)/dt = e, d zeta_d/dt = zeta_d_dot):
+    ``J omega_dw_dot + J_dot omega_dw``, with ``omega_dw_dot`` by forward mode and ``J``,
+    ``J_dot`` in closed form."""
     e = reference.pos - zeta
-    return jax.jvp(
-        lambda z, i, p, v: desired_velocity(params, z, i, p, v),
+    omega_dw, omega_dw_dot = jax.jvp(
+        lambda z, i, p, v: outer_velocity(params, z, i, p, v),
         (zeta, int_e, reference.pos, reference.vel),
         (zeta_dot, e, reference.vel, reference.acc),
     )
+    return (velocity_transform_times(zeta, omega_dw),
+            velocity_transform_times(zeta, omega_dw_dot)
+            + velocity_transform_rate_times(zeta, zeta_dot, omega_dw))
 
 
 def sign_switch(s, eps):
@@ -117,9 +132,10 @@ def tanh_switch(s, eps):
 def inner_control_law(params: DLParams, nominal, zeta, xi, omega_d_dot, omega_e, s_n, switch,
                       compensation):
     """tau = tau_1 + tau_2 + tau_3, (3.64)-(3.67)."""
-    mass, bias = mass_matrix_and_bias(nominal, zeta, xi)  # bias = C xi + D + G (no current)
-    tau1 = (mass @ (omega_d_dot + params.k_n * omega_e) + bias
-            + coriolis_matrix(nominal, zeta, xi) @ s_n + params.mu * s_n)  # (3.65)
+    # (3.65): M (omega_d_dot + k_n omega_e) + C xi + D + G + C s_n + mu s_n, where
+    # C xi + C s_n = C (xi + s_n): one RNEA pass (dynamics.nominal), no M or C formed
+    tau1 = nominal_torque(nominal, zeta, xi, xi + s_n,
+                          omega_d_dot + params.k_n * omega_e) + params.mu * s_n
     tau2 = params.rho_n * switch(s_n, params.eps)  # (3.66)
     return tau1 + tau2 + compensation  # (3.67)
 

@@ -199,7 +199,12 @@ def _body_wrench(p: UVMSParams, i, nu, acc, v_cur, down):
         f_a, n_a = ma_times(_add(acc[0], w_x_vc), acc[1])
         f_a = _add(f_a, _scale(m, acc[0]))
         n_a = _add(n_a, _mv(inertia, acc[1]))
-    force, moment = _add(force, f_a), _add(moment, n_a)
+    return _add_loads(p, i, (_add(force, f_a), _add(moment, n_a)), v_r, w, down)
+
+
+def _add_loads(p: UVMSParams, i, wrench, v_r, w, down):
+    """``wrench`` plus body ``i``'s damping or drag and restoring terms (body frame, centre)."""
+    force, moment = wrench
     # damping (2.28) / cross-flow drag (2.29)-(2.32), on the relative velocity
     if i == 0:
         d1, d2 = p.linear_damping, p.quadratic_damping
@@ -216,7 +221,7 @@ def _body_wrench(p: UVMSParams, i, nu, acc, v_cur, down):
         ks = k * jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
         force = tuple(force[n] + ks * v_r[n] if n in normal else force[n] for n in range(3))
     # restoring (2.36): weight at the centre of mass, buoyancy at the centre of buoyancy
-    weight = m * p.gravity
+    weight = p.mass[i] * p.gravity
     buoy = p.rho * p.volume[i] * p.gravity
     force = _sub(force, _scale(weight - buoy, down))
     moment = _add(moment, _cross(_vector(p.buoyancy_offset[i]), _scale(buoy, down)))
