@@ -61,6 +61,10 @@ def cmd_reproduce(args) -> int:
                              controllers=tuple(args.controllers))
     try:
         config.validate()
+        if not args.no_tasks:
+            from jaxuvms.tasks import TasksConfig
+
+            tasks_config = TasksConfig(duration=args.tasks_duration, dt=args.dt).validate()
     except ValueError as exc:
         print(f"jaxuvms reproduce: {exc}", file=sys.stderr)
         return 2
@@ -83,6 +87,16 @@ def cmd_reproduce(args) -> int:
         bench = run_bench(duration=20.0, dtype=jnp.dtype(args.dtype))
         written += write_bench_report(bench, Path(args.out) / "bench")
         print("  Chapter 5 bench (simulated): see bench/bench_report.md")
+    if not args.no_tasks:
+        from jaxuvms.tasks import run_tasks
+        from jaxuvms.tasks_report import write_tasks_report
+
+        tasks = run_tasks(tasks_config, dtype=jnp.dtype(args.dtype))
+        written += write_tasks_report(tasks, Path(args.out) / "tasks")
+        for mismatch, items in tasks["assessment"].items():
+            for a in items:
+                verdict = {True: "met", False: "NOT met", None: "reported"}[a["met"]]
+                print(f"  [tasks, {mismatch}] {a['criterion']}: {verdict} ({a['evidence']})")
     for path in written:
         print(f"  wrote {path}")
     return 0
@@ -91,7 +105,8 @@ def cmd_reproduce(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxuvms", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    rep = sub.add_parser("reproduce", help="Chapter 3 joint task for BS, NN and DL, with report")
+    rep = sub.add_parser("reproduce", help="Chapter 3 joint task for BS, NN and DL, Chapter 4 "
+                         "triangle and force tasks, with report")
     rep.add_argument("--out", default="runs/reproduce", help="report folder")
     rep.add_argument("--duration", type=_positive_float, default=40.0,
                      help="seconds (default 40: two periods of (3.85))")
@@ -101,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
                      default=["BS", "NN", "DL"])
     rep.add_argument("--no-bench", action="store_true",
                      help="skip the simulated Chapter 5 AX-12A bench (written to OUT/bench)")
+    rep.add_argument("--no-tasks", action="store_true",
+                     help="skip the Chapter 4 triangle and force tasks (written to OUT/tasks)")
+    rep.add_argument("--tasks-duration", type=_positive_float, default=30.0,
+                     help="seconds of each Chapter 4 task (default 30: the whole triangle)")
     rep.set_defaults(func=cmd_reproduce)
     sim = sub.add_parser("simulate", help="passive UVMS in a current, nominal + ensemble")
     sim.add_argument("--out", default="runs/simulate", help="report folder")

@@ -44,7 +44,7 @@ def test_passive_config_names_the_bad_field():
 def test_reproduce_writes_the_joint_task_report(tmp_path):
     out = tmp_path / "rep"
     argv = ["reproduce", "--out", str(out), "--duration", "0.3", "--controllers", "NN",
-            "--no-bench"]
+            "--no-bench", "--no-tasks"]
     assert main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["config"]["duration_s"] == pytest.approx(0.3)
@@ -58,12 +58,15 @@ def test_reproduce_writes_the_joint_task_report(tmp_path):
     assert nn["reproduced"] is None
     assert (out / "report.md").exists() and (out / "metrics.md").exists()
     assert (out / "trajectories.npz").exists()
+    assert not (out / "tasks").exists()  # --no-tasks
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--duration", "0"], "must be > 0"),
     (["--controllers", "PID"], "invalid choice"),
     (["--dt", "0.5"], "dt: must be in (0, 0.01]"),
+    (["--tasks-duration", "0"], "must be > 0"),
+    (["--dt", "0.005"], "dt: must be in (0, 0.002]"),  # the Chapter 4 tasks' bound
 ])
 def test_reproduce_rejects_bad_arguments(argv, message):
     proc = subprocess.run([sys.executable, "-m", "jaxuvms", "reproduce", *argv],
