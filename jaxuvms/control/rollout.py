@@ -155,7 +155,8 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
     if checkpoint:
         block = jax.checkpoint(block)
 
-    e0 = jnp.zeros(jnp.shape(reference(0, dt).pos), dtype)
+    shape = jax.eval_shape(reference, 0, dt).pos.shape  # shape only, no ops traced
+    e0 = zeros if shape == zeros.shape else jnp.zeros(shape, dtype)
     acc0 = _Accumulator(e0, e0, e0, zeros, jnp.zeros((), jnp.int32))
     carry0 = (state0, controller.init(ctrl_params), acc0, jnp.asarray(True))
     k_samples = jnp.arange(n_steps // decimation) * decimation
