@@ -309,7 +309,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         fn = _chunk_function(controller, config.n_steps, config.method)
         cparams = jax.device_put(params[name], replicated)
         todo = [c for c in mine if out is None or not _chunk_path(out, name, c).exists()]
-        ran, run_seconds, first_seconds, started = 0, 0.0, None, time.perf_counter()
+        ran, run_seconds, first_seconds = 0, 0.0, None
         for c in mine:
             path = None if out is None else _chunk_path(out, name, c)
             if path is not None and path.exists():
@@ -341,8 +341,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
             else:
                 run_seconds += seconds
             if progress:
-                _progress(name, ran, len(todo), n, seconds, time.perf_counter() - started,
-                          int(np.sum(arrays["diverged"])))
+                _progress(name, ran, len(todo), n, seconds, int(np.sum(arrays["diverged"])))
         budget -= ran
         timing["per_controller"][name] = {
             "chunks_run": ran,
@@ -374,9 +373,11 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
             "members": members, "timing": timing}
 
 
-def _progress(name, done, total, n, seconds, elapsed, diverged):
+def _progress(name, done, total, n, seconds, diverged):
+    """One line per chunk on stderr; the ETA assumes the remaining chunks take as long as this
+    one (the first includes the compile)."""
     rate = n / seconds if seconds > 0 else float("inf")
-    eta = (total - done) * elapsed / done if done else float("nan")
+    eta = (total - done) * seconds
     print(f"sweep {name}: chunk {done}/{total}, {n} members in {seconds:.1f} s "
           f"({rate:.1f} members/s), {diverged} diverged, ETA {eta:.0f} s",
           file=sys.stderr, flush=True)

@@ -166,3 +166,12 @@ def test_cli_sweep_rejects_bad_arguments(tmp_path, argv, message):
                            str(tmp_path / "x"), *argv], capture_output=True, text=True)
     assert proc.returncode == 2
     assert message in proc.stderr
+
+
+@pytest.mark.slow
+def test_float32_sweep_matches_float64(batch8):
+    """Same draws (made in float64 on the host, then cast): float32 ISE within 1e-3 relative."""
+    res = run_sweep(SweepConfig(**{**CONFIG.__dict__, "dtype": "float32"}), SPEC,
+                    progress=False)["members"]["BS"]
+    assert res["ise"].dtype == np.float32 and not res["diverged"].any()
+    np.testing.assert_allclose(res["ise"].sum(1), batch8["ise"].sum(1), rtol=1e-3)

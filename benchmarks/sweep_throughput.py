@@ -1,0 +1,108 @@
+"""Throughput of ``jaxuvms.sweep.run_sweep``: member-steps per second vs members, host devices
+and chunk size.
+
+For each device count (a child process per count, ``XLA_FLAGS=--xla_force_host_platform_
+device_count=N`` set before JAX starts) the sweep of the joint task under ``default_spec()``
+runs ``members`` members as one chunk, twice: the first call includes the compile, the
+second is timed end to end (host sampling, transfer, closed loop, results back). At the largest
+member count the smaller chunk sizes are timed as well (their functions are already compiled).
+Every record carries the load average at that moment: the machine is shared.
+
+    python benchmarks/sweep_throughput.py                      # BS, 2 s, members 16 128 1024
+    python benchmarks/sweep_throughput.py --controller DL --members 16 64 256 1024 --devices 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def child(args) -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", args.dtype == "float64")
+    from jaxuvms.sweep import SweepConfig, run_sweep
+    from jaxuvms.uncertainty import default_spec
+
+    assert len(jax.local_devices()) == args.child, jax.local_devices()
+    spec = default_spec()
+    records = []
+
+    def timed(members, chunk):
+        config = SweepConfig(controllers=(args.controller,), members=members, chunk=chunk,
+                             duration=args.duration, dtype=args.dtype)
+        load0 = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        res = run_sweep(config, spec, progress=False)
+        wall = time.perf_counter() - t0
+        return {"devices": args.child, "members": members, "chunk": chunk,
+                "n_steps": config.n_steps, "wall_s": wall,
+                "member_steps_per_s": members * config.n_steps / wall,
+                "us_per_member_step": wall / (members * config.n_steps) * 1e6,
+                "diverged": int(res["members"][args.controller]["diverged"].sum()),
+                "load_before": load0, "load_after": os.getloadavg()[0]}
+
+    for members in args.members:
+        first = timed(members, members)
+        rec = timed(members, members)
+        rec["first_call_s_including_compile"] = first["wall_s"]
+        records.append(rec)
+        print(json.dumps(rec), flush=True)
+    largest = max(args.members)
+    for chunk in sorted(m for m in args.members if m < largest):
+        rec = timed(largest, chunk)
+        records.append(rec)
+        print(json.dumps(rec), flush=True)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--controller", default="BS", choices=("BS", "NN", "DL", "DL_SMOOTH"))
+    p.add_argument("--members", type=int, nargs="+", default=[16, 128, 1024])
+    p.add_argument("--devices", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--duration", type=float, default=2.0, help="seconds of the joint task")
+    p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" /
+                   "sweep_throughput.json")
+    p.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child is not None:
+        child(args)
+        return
+    import jax
+
+    result = {"command": " ".join([Path(sys.executable).name] + sys.argv),
+              "controller": args.controller, "duration_s": args.duration, "dtype": args.dtype,
+              "jax": jax.__version__, "cpu_count": os.cpu_count(),
+              "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "records": []}
+    for n in args.devices:
+        env = {**os.environ, "JAX_PLATFORMS": "cpu",
+               "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
+                             f" --xla_force_host_platform_device_count={n}").strip()}
+        cmd = [sys.executable, __file__, "--child", str(n), "--controller", args.controller,
+               "--duration", str(args.duration), "--dtype", args.dtype, "--members",
+               *map(str, args.members)]
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
+        for line in proc.stdout:
+            rec = json.loads(line)
+            result["records"].append(rec)
+            print(f"devices {rec['devices']} members {rec['members']:5d} chunk {rec['chunk']:5d}: "
+                  f"{rec['us_per_member_step']:7.2f} us/member-step "
+                  f"({rec['member_steps_per_s']:.3g} member-steps/s), load "
+                  f"{rec['load_before']:.1f}-{rec['load_after']:.1f}", flush=True)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(result, indent=2) + "\n")
+        if proc.wait():
+            raise SystemExit(f"child with {n} devices failed ({proc.returncode})")
+    result["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
