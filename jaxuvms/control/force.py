@@ -12,7 +12,8 @@ the task-space law, mixing a force with the accelerations inside ``Lambda(...)``
   ``P_t`` only, the normal position integral is frozen, and along the normal a force PID gives
   an acceleration (K_f read as m/s^2 per N):
 
-      a = P_t (x_dd_d + K_v e_dot + K_p e + K_i int e + f_n) - n (K_fp f~ + K_fv f~_dot + K_fi int f~)
+      a = P_t (x_dd_d + K_v e_dot + K_p e + K_i int e + f_n)
+          - n (K_fp f~ + K_fv f~_dot + K_fi int f~)
 
   with ``f~ = n . f_d - f`` and ``f~_dot = -f_dot = k_hat n . x_e_dot`` while touching (the
   force of the plane ``f = k d`` changes at ``-k n . x_e_dot``; ``k_hat`` is the controller's
