@@ -112,7 +112,8 @@ FORCE_TASK_APPROACH_DEPTH = 1e-3  # m
 def triangle_task(k, dt) -> Reference:
     """End-effector reference of the triangle task (Sec. 4.2.4): a rest-to-rest quintic per
     10 s side through ``TRIANGLE_TASK_WAYPOINTS`` (3,), holding the start after 30 s."""
-    return quintic_segments(k, dt, TRIANGLE_TASK_WAYPOINTS, TRIANGLE_TASK_SEGMENT)
+    waypoints = jnp.asarray(TRIANGLE_TASK_WAYPOINTS, step_time(k, dt).dtype)  # dt's precision
+    return quintic_segments(k, dt, waypoints, TRIANGLE_TASK_SEGMENT)
 
 
 def force_task_approach(k, dt) -> Reference:

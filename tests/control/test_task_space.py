@@ -137,3 +137,22 @@ def test_reference_is_the_quintic_triangle():
     np.testing.assert_allclose(mid.vel, [0, 0, -15 / 8 * 0.01], atol=1e-12)
     grad = jax.grad(lambda t: triangle_task(t, 1.0).pos[2])(2.5)
     np.testing.assert_allclose(grad, triangle_task(2500, dt).vel[2], rtol=1e-9)
+
+
+def test_float32_task_space_and_force_laws_stay_float32():
+    from jaxuvms.control.force import FC
+    from jaxuvms.dynamics.contact import end_effector_contact_force, plane_contact
+
+    f32 = jnp.float32
+    params = seed_uvms(f32)
+    zeta = task_initial_zeta(TRIANGLE_TASK_INITIAL_Q, f32)
+    xi = jnp.full(9, 0.01, f32)
+    ref = triangle_task(1234, jnp.asarray(1e-3, f32))
+    f = end_effector_contact_force(plane_contact(height=-0.89, dtype=f32), params, zeta)  # 1 cm in
+    assert f.dtype == f32 and float(f[2]) > 0.0
+    for controller, extra in ((TS, {}), (FC, {"f_contact": f})):
+        p = controller.default_params(f32)
+        state, tau = controller.update(p, controller.init(p), params, zeta, xi, ref,
+                                       jnp.asarray(1e-3, f32), **extra)
+        assert tau.dtype == f32 and bool(jnp.all(jnp.isfinite(tau)))
+        assert all(leaf.dtype == f32 for leaf in jax.tree_util.tree_leaves(state))
