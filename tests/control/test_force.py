@@ -102,3 +102,18 @@ def test_contact_force_reaches_the_controller_and_the_samples(setup):
     np.testing.assert_allclose(res.f_contact[0], [0.0, 0.0, 100.0], atol=1e-9)
     assert 100.0 < float(res.f_contact[-1, 2]) < 260.0
     np.testing.assert_allclose(res.f_contact[:, :2], 0.0)
+
+
+def test_a_controller_without_the_measurement_feels_contact_as_a_disturbance(setup):
+    """TS takes no ``f_contact``: the rollout does not pass it, but the plant still feels the
+    plane. Held 1 cm inside it (100 N along +z), the end-effector is pushed out by about
+    0.5 * 100 N / Lambda_zz * t^2, which TS (holding within micrometres without contact) does
+    not prevent within 20 ms."""
+    params, zeta, still = setup
+    plane = plane_contact(height=-0.49)
+    res = closed_loop(TS, TS.default_params(), params, params, State(zeta, jnp.zeros(9)), 20,
+                      1e-3, force_task_approach, decimation=1, output=end_effector_output,
+                      contact=end_effector_contact_force, contact_params=plane)
+    np.testing.assert_allclose(res.f_contact[0], [0.0, 0.0, 100.0], atol=1e-9)
+    push = float(res.y[-1, 2] - res.y[0, 2])
+    assert push > 1e-4
