@@ -66,7 +66,9 @@ TANGENT_HOLD = 5e-3  # m, tangential deviation after contact
 @dataclass(frozen=True)
 class TasksConfig(SampledRun):
     duration: float = TRIANGLE_DURATION  # s, each task (force task: 10 s approach + hold)
-    dt: float = DEFAULT_DT  # s
+    # s; the text runs both tasks at 1 kHz. Bounded by 2 ms: the force loop's fast pole
+    # (about 48 1/s with the printed gains) and the plane's force, held over each step, need it.
+    dt: float = DEFAULT_DT
     sample_rate: float = 100.0  # Hz of the stored trajectories
     mismatches: tuple = TASK_MISMATCHES
 
