@@ -141,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     from jaxuvms.hardware.cli import add_hardware_parser
 
     add_hardware_parser(sub)
+    from jaxuvms.tune import add_tune_parser
+    add_tune_parser(sub)
     return parser
 
 

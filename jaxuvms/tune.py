@@ -1,0 +1,721 @@
+"""Gradient-based gain tuning through the differentiable closed loop, with a CMA-ES baseline.
+
+The gains of NN (Sec. 3.2) or DL (Sec. 3.3) are tuned on the joint task (Sec. 3.4.2) against
+an ensemble of sampled plants (``jaxuvms.uncertainty``); the controller keeps its fixed nominal
+model (``nominal_model(scenario_plant("default"))``), it never sees the sampled truth.
+
+Parameterisation (``GainSpace``). Every tuned gain ``g`` is positive and bounded through a
+log-sigmoid map of an unconstrained ``z``::
+
+    g = exp(log lo + (log hi - log lo) * sigmoid(z))
+
+so Adam's steps are relative changes, and no iterate (of Adam or of CMA-ES) can leave the box.
+The boxes (``gain_bounds``) are what the closed loop bears at dt = 1 ms:
+
+- NN (3.33): with the model exact, the error obeys ``e''' + K_D e'' + K_P e' + K_I e = 0`` per
+  coordinate, Hurwitz iff ``K_D K_P > K_I``. Each of k_p, k_d, k_i, gamma lives in
+  [default/4, default*4]; per coordinate the smallest ``K_D K_P`` of the box exceeds its largest
+  ``K_I``: (12.5)(25) = 312 > 200 (roll, pitch, yaw), (12.5)(62.5) = 781 > 200 (x, y, z, q1),
+  (25)(62.5) = 1562 > 400 (q2, q3); so every point of the box is Hurwitz, and the real parts of
+  the poles (they sum to -K_D) stay above -400 1/s, 0.4 per 1 ms step.
+- DL (3.61)-(3.66): the inner loop gives ``s_n`` the pole ``mu / lambda(M)``; an explicit
+  1 ms step (tau held over the step) is stable for ``dt mu / lambda_min(M) < 2`` and monotone
+  for ``< 1``. lambda_min of the nominal M along the joint task is 0.085 kg m^2
+  (``lambda_min_along_joint_task``), so ``mu <= lambda_min / dt`` (85; the printed 150 sits at
+  1.76, which is why it limit-cycles, SPEC section 5) and ``mu >= 50/4``. The outer loop's gain
+  inside the saturation layer is ``rho_w / c_w`` (3.81)-(3.82): ``rho_w <= c_w / dt`` (3.0)
+  keeps it <= 1 rad per step. k_n, k_w, rho_n, gamma: [default/4, default*4].
+
+Loss (``objective``): per member the total ISE (sum over the nine coordinates of (3.85)'s
+task, SPEC section 8) over the horizon; the ensemble loss is its mean (or CVaR at level
+``cvar``: mean of the worst ``1 - cvar`` fraction), divided by the same loss of the
+dissertation's gains on the training ensemble (so the defaults score 1). A member that diverges
+is frozen by ``closed_loop``; its ISE is extrapolated to the horizon and charged a penalty of
+``DIVERGED_PENALTY`` default losses. Effort constraint (exact penalty): with ``r_c`` the
+ensemble-mean RMS effort of coordinate c divided by that of the default gains,
+``effort_weight * sum_c max(0, r_c - (1 - effort_margin))`` is added, so tuned gains do not
+buy their ISE with torque. DL is tuned with ``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated
+with ``sign`` restored; rollouts are checkpointed (``closed_loop(checkpoint=True)``).
+
+Optimisers, both on the same loss, ensemble and ``z``:
+
+- ``run_adam``: optax Adam after global-norm clipping, inside ``optax.apply_if_finite`` (a
+  non-finite gradient skips the update). Every iteration logs the loss and the gradient norm and
+  saves the full state (z, optimiser state, history) to NPZ, so ``resume`` continues
+  identically.
+- ``run_cmaes``: CMA-ES (``cma``), starting at the defaults' z with step ``sigma0``; its state
+  (pickled, inside the NPZ) is saved every generation too.
+
+Cost is counted in forward-rollout equivalents: one evaluation of the ensemble loss (all
+members) is 1; one gradient evaluation is ``grad_cost_ratio`` = (time of value-and-gradient) /
+(time of the forward loss), both measured on the compiled functions in the same run
+(``measure_cost_ratio``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import json
+import pickle
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxuvms.control import (
+    CONTROLLERS,
+    closed_loop,
+    joint_task,
+    nominal_model,
+    scenario_plant,
+)
+from jaxuvms.dynamics import DEFAULT_DT, mass_matrix
+
+TUNED_FIELDS = {
+    "NN": ("k_p", "k_d", "k_i", "gamma"),
+    "DL": ("k_n", "mu", "rho_n", "k_w", "rho_w", "gamma"),
+}
+TRAINING_CONTROLLER = {"NN": "NN", "DL": "DL_SMOOTH"}  # smooth surrogate of sign for DL
+BOX_FACTOR = 4.0  # every gain in [default / 4, default * 4] unless a stability limit is lower
+DIVERGED_PENALTY = 10.0  # default losses charged to a diverged member
+HELD_OUT_OFFSET = 1_000_000  # held-out members: indices HELD_OUT_OFFSET + arange(n)
+FORMAT = "jaxuvms-tune-state/1"
+EFFORT_RTOL = 1e-9  # "not raised": tuned/default RMS effort <= 1 + this (rounding of equal gains)
+
+
+def lambda_min_along_joint_task(nominal, dt=DEFAULT_DT, duration=20.0, samples=81) -> float:
+    """Smallest eigenvalue of the nominal M(zeta_d(t)) over one period of (3.85), kg m^2."""
+    ks = np.linspace(0, round(duration / dt), samples).astype(int)
+    zetas = jax.vmap(lambda k: joint_task(k, jnp.asarray(dt)).pos)(jnp.asarray(ks))
+    eig = jax.vmap(lambda z: jnp.linalg.eigvalsh(mass_matrix(nominal, z)))(zetas)
+    return float(jnp.min(eig))
+
+
+def gain_bounds(name: str, nominal, dt=DEFAULT_DT) -> dict:
+    """``{field: (lo, hi)}`` (NumPy arrays shaped like the field); see the module docstring."""
+    if name not in TUNED_FIELDS:
+        raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got {name!r}")
+    defaults = CONTROLLERS[name].default_params(None)
+    bounds = {}
+    for f in TUNED_FIELDS[name]:
+        g = np.asarray(getattr(defaults, f), np.float64)
+        bounds[f] = (g / BOX_FACTOR, g * BOX_FACTOR)
+    if name == "DL":
+        mu_max = lambda_min_along_joint_task(nominal, dt) / dt  # dt mu / lambda_min <= 1
+        lo, hi = bounds["mu"]
+        bounds["mu"] = (lo, np.minimum(hi, mu_max))
+        lo, hi = bounds["rho_w"]
+        bounds["rho_w"] = (lo, np.minimum(hi, float(defaults.c_w) / dt))  # rho_w dt / c_w <= 1
+    for f, (lo, hi) in bounds.items():
+        g = np.asarray(getattr(defaults, f))
+        if not np.all((lo < g) & (g < hi)):
+            raise ValueError(f"{name}.{f}: default {g} outside its box [{lo}, {hi}]")
+    return bounds
+
+
+class GainSpace(NamedTuple):
+    """Flat unconstrained z <-> a controller's params; ``lo``/``hi`` flat (d,) NumPy."""
+
+    name: str
+    fields: tuple
+    shapes: tuple
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return int(self.lo.size)
+
+
+def gain_space(name: str, nominal, dt=DEFAULT_DT) -> GainSpace:
+    bounds = gain_bounds(name, nominal, dt)
+    fields = TUNED_FIELDS[name]
+    shapes = tuple(np.shape(bounds[f][0]) for f in fields)
+    lo = np.concatenate([np.ravel(bounds[f][0]) for f in fields])
+    hi = np.concatenate([np.ravel(bounds[f][1]) for f in fields])
+    return GainSpace(name, fields, shapes, lo, hi)
+
+
+def gains_from_z(space: GainSpace, z):
+    """Flat gains (d,) = exp(log lo + (log hi - log lo) sigmoid(z))."""
+    lo, hi = jnp.asarray(np.log(space.lo), z.dtype), jnp.asarray(np.log(space.hi), z.dtype)
+    return jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(z))
+
+
+def z_from_gains(space: GainSpace, gains) -> np.ndarray:
+    """Inverse of ``gains_from_z`` (gains strictly inside the box)."""
+    gains = np.asarray(gains, np.float64)
+    if not np.all((gains > space.lo) & (gains < space.hi)):
+        raise ValueError(f"gains: must lie strictly inside the box of {space.name}")
+    u = (np.log(gains) - np.log(space.lo)) / (np.log(space.hi) - np.log(space.lo))
+    return np.log(u) - np.log1p(-u)
+
+
+def params_from_z(space: GainSpace, z, base):
+    """``base`` (the controller's params) with the tuned fields set from ``z``."""
+    flat = gains_from_z(space, z)
+    out, i = {}, 0
+    for f, shape in zip(space.fields, space.shapes):
+        n = int(np.prod(shape, dtype=int))
+        out[f] = flat[i:i + n].reshape(shape).astype(getattr(base, f).dtype)
+        i += n
+    return base.replace(**out)
+
+
+def z_from_params(space: GainSpace, params) -> np.ndarray:
+    flat = np.concatenate([np.ravel(np.asarray(getattr(params, f), np.float64))
+                           for f in space.fields])
+    return z_from_gains(space, flat)
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """One tuning job for one controller (``controller`` in {"NN", "DL"})."""
+
+    controller: str = "NN"
+    members: int = 8  # training ensemble
+    held_out_members: int = 16
+    duration: float = 1.0  # s, horizon of every rollout
+    dt: float = DEFAULT_DT
+    iterations: int = 20  # Adam iterations
+    learning_rate: float = 0.1  # in z (log-sigmoid) units
+    clip_norm: float = 1.0
+    cvar: float = 0.0  # 0: mean ISE; in (0, 1): CVaR at that level
+    effort_weight: float = 10.0
+    effort_margin: float = 0.0  # penalise effort above (1 - margin) x the defaults'
+    cmaes_budget: float | None = None  # rollout equivalents; None: Adam's (equal budget); 0: skip
+    cmaes_sigma0: float = 0.5
+    seed: int = 0  # CMA-ES seed (the ensemble's seed is the uncertainty spec's)
+    decimation: int = 100
+
+    def validate(self):
+        checks = [
+            ("controller", self.controller in TUNED_FIELDS, f"one of {sorted(TUNED_FIELDS)}"),
+            ("members", isinstance(self.members, int) and 1 <= self.members <= 100_000,
+             "an integer in [1, 100000]"),
+            ("held_out_members", isinstance(self.held_out_members, int)
+             and 1 <= self.held_out_members <= 100_000, "an integer in [1, 100000]"),
+            ("dt", 0 < self.dt <= 1e-3, "in (0, 0.001] s (BS/DL need dt <= 1 ms, SPEC §5)"),
+            ("duration", self.duration >= 10 * self.decimation * self.dt,
+             f">= {10 * self.decimation * self.dt:g} s (10 samples)"),
+            ("iterations", isinstance(self.iterations, int) and self.iterations >= 0,
+             "an integer >= 0"),
+            ("learning_rate", 0 < self.learning_rate <= 10, "in (0, 10]"),
+            ("clip_norm", self.clip_norm > 0, "> 0"),
+            ("cvar", 0 <= self.cvar < 1, "in [0, 1)"),
+            ("effort_weight", self.effort_weight >= 0, ">= 0"),
+            ("effort_margin", 0 <= self.effort_margin < 1, "in [0, 1)"),
+            ("cmaes_budget", self.cmaes_budget is None or self.cmaes_budget >= 0,
+             "None (equal to Adam's) or >= 0 rollout equivalents"),
+            ("cmaes_sigma0", self.cmaes_sigma0 > 0, "> 0"),
+            ("decimation", isinstance(self.decimation, int) and self.decimation >= 1,
+             "an integer >= 1"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"{name}: must be {allowed}, got {getattr(self, name)!r}")
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        n = int(round(self.duration / self.dt))
+        return n - n % self.decimation
+
+    def fingerprint(self) -> str:
+        """Hash of what determines the iterates; ``iterations`` and ``cmaes_budget`` excluded,
+        so a resumed run may also be extended (resume refuses any other change)."""
+        d = asdict(self)
+        del d["iterations"], d["cmaes_budget"]
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+class Problem(NamedTuple):
+    """A tuning problem: everything ``objective`` needs besides z (pytree + static parts)."""
+
+    space: GainSpace
+    base: object  # the controller's default params (untuned fields)
+    nominal: object
+    plant: object  # batched UVMSParams
+    state0: object  # batched State
+    ref_loss: float  # training loss of the defaults (ISE part), the loss unit
+    ref_effort: np.ndarray  # (9,) ensemble-mean RMS effort of the defaults
+    config: TuneConfig
+
+
+def _member_costs(controller, params, problem_parts, n_steps, dt, decimation):
+    nominal, plant, state0 = problem_parts
+    res = jax.vmap(lambda p, s: closed_loop(controller, params, nominal, p, s, n_steps, dt,
+                                            joint_task, decimation=decimation,
+                                            checkpoint=True))(plant, state0)
+    n_valid = jnp.maximum(res.diverged_step, 1).astype(res.metrics.ise.dtype)
+    ise = jnp.sum(res.metrics.ise, axis=-1) * (n_steps / n_valid)  # extrapolated if frozen
+    return ise, res.metrics.rms_effort, res.diverged
+
+
+def ensemble_loss(ise, diverged, cvar, ref_loss):
+    """Mean (or CVaR at ``cvar``) of the members' total ISE, in units of ``ref_loss``."""
+    cost = ise / ref_loss + DIVERGED_PENALTY * diverged
+    if cvar > 0:
+        n = cost.shape[0]
+        k = max(1, int(np.ceil((1 - cvar) * n)))
+        cost = jnp.sort(cost)[n - k:]
+    return jnp.mean(cost)
+
+
+def objective(problem: Problem, z, controller=None):
+    """(loss, aux) at z; aux = dict(ise_loss, effort_ratio (9,), diverged fraction)."""
+    cfg = problem.config
+    controller = controller or CONTROLLERS[TRAINING_CONTROLLER[cfg.controller]]
+    params = params_from_z(problem.space, z, problem.base)
+    dt = jnp.asarray(cfg.dt, z.dtype)
+    ise, effort, diverged = _member_costs(controller, params,
+                                          (problem.nominal, problem.plant, problem.state0),
+                                          cfg.n_steps, dt, cfg.decimation)
+    ise_loss = ensemble_loss(ise, diverged, cfg.cvar, problem.ref_loss)
+    ratio = jnp.mean(effort, axis=0) / jnp.asarray(problem.ref_effort, z.dtype)
+    penalty = cfg.effort_weight * jnp.sum(jax.nn.relu(ratio - (1 - cfg.effort_margin)))
+    aux = {"ise_loss": ise_loss, "effort_ratio": ratio,
+           "diverged": jnp.mean(diverged.astype(z.dtype))}
+    return ise_loss + penalty, aux
+
+
+def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64) -> Problem:
+    """Problem on ``ensemble`` (``.plant``, ``.state0`` batched); defaults measured on it."""
+    config.validate()
+    name = config.controller
+    nominal = nominal_model(scenario_plant("default", dtype), "default")
+    space = gain_space(name, nominal, config.dt)
+    base = CONTROLLERS[name].default_params(dtype)
+    controller = CONTROLLERS[TRAINING_CONTROLLER[name]]
+    ise, effort, diverged = jax.jit(functools.partial(
+        _member_costs, controller, n_steps=config.n_steps, decimation=config.decimation))(
+        base, (nominal, ensemble.plant, ensemble.state0), dt=jnp.asarray(config.dt, dtype))
+    if bool(jnp.any(diverged)):
+        raise ValueError(f"ensemble: the default {name} gains diverge on "
+                         f"{int(jnp.sum(diverged))} training member(s); narrow the spec")
+    return Problem(space, base, nominal, ensemble.plant, ensemble.state0,
+                   float(jnp.mean(ise)), np.asarray(jnp.mean(effort, axis=0)), config)
+
+
+def problem_dtype(problem: Problem):
+    return jax.tree_util.tree_leaves(problem.base)[0].dtype
+
+
+def compiled_functions(problem: Problem):
+    """Jitted forward ``loss(z) -> (loss, aux)`` and ``value_and_grad`` over z."""
+    fwd = jax.jit(lambda z: objective(problem, z))
+    grad = jax.jit(jax.value_and_grad(lambda z: objective(problem, z), has_aux=True))
+    return fwd, grad
+
+
+def _timed(fn, z, repeats):
+    jax.block_until_ready(fn(z))  # compile + warm
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(z))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def measure_cost_ratio(fwd, grad, z, repeats=3) -> dict:
+    """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio."""
+    start = time.perf_counter()
+    t_fwd = _timed(fwd, z, repeats)
+    compile_fwd = time.perf_counter() - start - repeats * t_fwd
+    start = time.perf_counter()
+    t_grad = _timed(grad, z, repeats)
+    compile_grad = time.perf_counter() - start - repeats * t_grad
+    return {"forward_s": t_fwd, "gradient_s": t_grad, "grad_cost_ratio": t_grad / t_fwd,
+            "forward_compile_s": compile_fwd, "gradient_compile_s": compile_grad,
+            "repeats": repeats}
+
+
+def optimiser(config: TuneConfig):
+    import optax
+
+    return optax.apply_if_finite(
+        optax.chain(optax.clip_by_global_norm(config.clip_norm),
+                    optax.adam(config.learning_rate)), max_consecutive_errors=5)
+
+
+def _save_npz(path: Path, arrays: dict):
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def _progress(label, i, total, start, loss, extra=""):
+    elapsed = time.perf_counter() - start
+    eta = elapsed / max(i, 1) * (total - i)
+    print(f"[tune {label}] {i}/{total} loss {loss:.4g} {extra} {elapsed:.0f} s, "
+          f"ETA {eta:.0f} s", file=sys.stderr, flush=True)
+
+
+def run_adam(problem: Problem, grad, fwd, state_path: Path, resume=False, log=True) -> dict:
+    """Adam on z from the defaults; state saved to ``state_path`` (NPZ) after every iteration.
+
+    Returns the history: z (iterations+1, d) with z[k] the k-th iterate, loss/ise_loss/
+    grad_norm/effort_ratio/diverged at z[0..iterations-1] (from the gradient evaluations) and
+    the loss of the last iterate (one forward evaluation).
+    """
+    cfg = problem.config
+    opt = optimiser(cfg)
+    dtype = problem_dtype(problem)
+    z = jnp.asarray(z_from_params(problem.space, problem.base), dtype)
+    opt_state = opt.init(z)
+    hist = {"z": [np.asarray(z)], "loss": [], "ise_loss": [], "grad_norm": [],
+            "effort_ratio": [], "diverged": [], "finite": []}
+    start_iter = 0
+    if resume and state_path.exists():
+        z, opt_state, hist, start_iter = _load_adam(state_path, cfg, opt_state, dtype)
+    step = jax.jit(lambda g, s, z: _adam_step(opt, g, s, z))
+    start = time.perf_counter()
+    for k in range(start_iter, cfg.iterations):
+        (loss, aux), g = grad(z)
+        gnorm = float(jnp.linalg.norm(g))
+        z, opt_state = step(g, opt_state, z)
+        hist["z"].append(np.asarray(z))
+        hist["loss"].append(float(loss))
+        hist["ise_loss"].append(float(aux["ise_loss"]))
+        hist["grad_norm"].append(gnorm)
+        hist["effort_ratio"].append(np.asarray(aux["effort_ratio"]))
+        hist["diverged"].append(float(aux["diverged"]))
+        hist["finite"].append(bool(np.isfinite(gnorm) and np.isfinite(float(loss))))
+        leaves = jax.tree_util.tree_leaves(opt_state)
+        _save_npz(state_path, {
+            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
+            "iteration": np.asarray(k + 1),
+            **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)},
+            **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
+        })
+        if log:
+            _progress(f"{cfg.controller} adam", k + 1, cfg.iterations, start, float(loss),
+                      f"|grad| {gnorm:.3g}")
+    final_loss, final_aux = fwd(z)
+    out = {key: np.asarray(v) for key, v in hist.items()}
+    out["final_loss"] = float(final_loss)
+    out["final_ise_loss"] = float(final_aux["ise_loss"])
+    return out
+
+
+def _adam_step(opt, g, opt_state, z):
+    import optax
+
+    updates, opt_state = opt.update(g, opt_state, z)
+    return optax.apply_updates(z, updates), opt_state
+
+
+def _load_adam(path: Path, cfg: TuneConfig, template_state, dtype):
+    data = np.load(path, allow_pickle=False)
+    if str(data["format"]) != FORMAT or str(data["fingerprint"]) != cfg.fingerprint():
+        raise ValueError(f"resume: {path} belongs to another tuning configuration "
+                         "(controller, members, duration, iterations or optimiser settings "
+                         "differ); use a new --out or the same options")
+    leaves, treedef = jax.tree_util.tree_flatten(template_state)
+    restored = [jnp.asarray(data[f"opt_{i}"], jnp.asarray(x).dtype) for i, x in enumerate(leaves)]
+    opt_state = jax.tree_util.tree_unflatten(treedef, restored)
+    hist = {key[5:]: list(data[key]) for key in data.files if key.startswith("hist_")}
+    for key in ("loss", "ise_loss", "grad_norm", "diverged"):
+        hist[key] = [float(x) for x in hist[key]]
+    hist["finite"] = [bool(x) for x in hist["finite"]]
+    z = jnp.asarray(hist["z"][-1], dtype)
+    return z, opt_state, hist, int(data["iteration"])
+
+
+def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=False,
+              log=True) -> dict:
+    """CMA-ES on z from the defaults, at most ``budget`` forward evaluations (whole generations).
+
+    History per generation: evaluations so far (rollout equivalents), best loss so far, the
+    generation's best loss and the best z so far.
+    """
+    import cma
+
+    cfg = problem.config
+    dtype = problem_dtype(problem)
+    z0 = z_from_params(problem.space, problem.base)
+    es = cma.CMAEvolutionStrategy(z0, cfg.cmaes_sigma0,
+                                  {"seed": cfg.seed + 1, "verbose": -9, "maxfevals": np.inf})
+    hist = {"evaluations": [], "best_loss": [], "generation_best": [], "best_z": []}
+    best = (np.inf, z0)
+    if resume and state_path.exists():
+        data = np.load(state_path, allow_pickle=False)
+        if str(data["fingerprint"]) != cfg.fingerprint():
+            raise ValueError(f"resume: {state_path} belongs to another tuning configuration")
+        es, rng_state = pickle.loads(data["es"].tobytes())
+        np.random.set_state(rng_state)  # cma samples from NumPy's global generator
+        hist = {key: list(data[f"hist_{key}"]) for key in hist}
+        if hist["best_loss"]:
+            best = (float(hist["best_loss"][-1]), np.asarray(hist["best_z"][-1]))
+    evaluations = int(hist["evaluations"][-1]) if hist["evaluations"] else 0
+    start = time.perf_counter()
+    while evaluations + es.popsize <= budget:
+        xs = es.ask()
+        losses = [float(fwd(jnp.asarray(x, dtype))[0]) for x in xs]
+        losses = [v if np.isfinite(v) else 1e6 for v in losses]
+        es.tell(xs, losses)
+        evaluations += len(xs)
+        i = int(np.argmin(losses))
+        if losses[i] < best[0]:
+            best = (losses[i], np.asarray(xs[i]))
+        hist["evaluations"].append(evaluations)
+        hist["best_loss"].append(best[0])
+        hist["generation_best"].append(losses[i])
+        hist["best_z"].append(best[1])
+        _save_npz(state_path, {
+            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
+            "es": np.frombuffer(pickle.dumps((es, np.random.get_state())), np.uint8),
+            **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
+        })
+        if log:
+            _progress(f"{cfg.controller} cma-es", evaluations, int(budget), start,
+                      best[0], f"(pop {es.popsize})")
+    out = {key: np.asarray(v) for key, v in hist.items()}
+    out["popsize"] = int(es.popsize)
+    out["budget"] = float(budget)
+    return out
+
+
+def adam_equivalents(n_gradients, grad_cost_ratio):
+    """Rollout equivalents spent once the loss of iterate k is known (k+1 gradients)."""
+    return (np.arange(n_gradients) + 1) * grad_cost_ratio
+
+
+def equivalents_to_reach(adam: dict, grad_cost_ratio: float, target: float):
+    """First rollout-equivalent count at which Adam's logged loss is <= ``target`` (None: never).
+
+    The loss of z[k] (k < iterations) is known after k+1 gradients; that of the last iterate
+    after all of them plus one forward evaluation.
+    """
+    losses = list(adam["loss"]) + [adam["final_loss"]]
+    costs = list(adam_equivalents(len(adam["loss"]), grad_cost_ratio))
+    costs.append(len(adam["loss"]) * grad_cost_ratio + 1)
+    for loss, cost in zip(losses, costs):
+        if loss <= target:
+            return float(cost)
+    return None
+
+
+def best_adam_iterate(adam: dict) -> np.ndarray:
+    """The iterate with the lowest logged training loss (last iterate included)."""
+    losses = np.append(adam["loss"], adam["final_loss"])
+    return np.asarray(adam["z"][int(np.nanargmin(losses))])
+
+
+@functools.lru_cache(maxsize=8)
+def _evaluator(controller_name: str, n_steps: int, decimation: int):
+    """One jitted held-out rollout per controller and horizon (compiled once, reused)."""
+    return jax.jit(lambda p, nominal, pl, s0, dt: jax.vmap(lambda a, b: closed_loop(
+        CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, joint_task,
+        decimation=decimation))(pl, s0))
+
+
+def evaluate(controller_name: str, params, nominal, ensemble, config: TuneConfig) -> dict:
+    """Held-out metrics of ``params`` under the evaluation controller (DL with ``sign``)."""
+    dtype = jax.tree_util.tree_leaves(params)[0].dtype
+    res = _evaluator(controller_name, config.n_steps, config.decimation)(
+        params, nominal, ensemble.plant, ensemble.state0, jnp.asarray(config.dt, dtype))
+    ise = np.asarray(res.metrics.ise)
+    effort = np.asarray(res.metrics.rms_effort)
+    total = ise.sum(axis=1)
+    return {
+        "mean_ise": float(total.mean()),
+        "p90_ise": float(np.quantile(total, 0.9)),
+        "max_ise": float(total.max()),
+        "mean_ise_per_coordinate": ise.mean(axis=0).tolist(),
+        "mean_rms_effort_per_coordinate": effort.mean(axis=0).tolist(),
+        "diverged": int(np.sum(np.asarray(res.diverged))),
+        "members": int(total.size),
+    }
+
+
+def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False,
+                    log=True) -> dict:
+    """Adam and CMA-ES for ``config.controller`` on ``train``; before/after on ``held_out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    name = config.controller
+    start = time.perf_counter()
+    problem = make_problem(config, train, problem_dtype_of(train))
+    fwd, grad = compiled_functions(problem)
+    dtype = problem_dtype(problem)
+    z0 = jnp.asarray(z_from_params(problem.space, problem.base), dtype)
+    cost = measure_cost_ratio(fwd, grad, z0)
+    ratio = cost["grad_cost_ratio"]
+    if log:
+        print(f"[tune {name}] forward {cost['forward_s']:.3g} s, gradient {cost['gradient_s']:.3g}"
+              f" s: one gradient = {ratio:.2f} rollout equivalents (compile {cost['forward_compile_s']:.0f}"
+              f" + {cost['gradient_compile_s']:.0f} s)", file=sys.stderr, flush=True)
+    adam = run_adam(problem, grad, fwd, out / f"{name}_adam_state.npz", resume, log)
+    adam_budget = config.iterations * ratio + 1
+    budget = adam_budget if config.cmaes_budget is None else config.cmaes_budget
+    cmaes = (run_cmaes(problem, fwd, budget, out / f"{name}_cmaes_state.npz", resume, log)
+             if budget > 0 else None)
+    tuned = params_from_z(problem.space, jnp.asarray(best_adam_iterate(adam), dtype),
+                          problem.base)
+    evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config),
+             "adam": evaluate(name, tuned, problem.nominal, held_out, config)}
+    comparison = {"adam_final_loss": float(min(np.min(adam["loss"], initial=np.inf),
+                                               adam["final_loss"])),
+                  "adam_equivalents": float(adam_budget)}
+    if cmaes is not None and len(cmaes["best_loss"]):
+        cma_params = params_from_z(problem.space, jnp.asarray(cmaes["best_z"][-1], dtype),
+                                   problem.base)
+        evals["cmaes"] = evaluate(name, cma_params, problem.nominal, held_out, config)
+        target = float(cmaes["best_loss"][-1])
+        reach = equivalents_to_reach(adam, ratio, target)
+        cma_total = float(cmaes["evaluations"][-1])
+        comparison.update({
+            "cmaes_final_loss": target, "cmaes_equivalents": cma_total,
+            "adam_equivalents_to_reach_cmaes_final": reach,
+            "fraction_of_cmaes_equivalents": None if reach is None else reach / cma_total,
+            "meets_quarter_budget": reach is not None and reach <= 0.25 * cma_total,
+            "cmaes_improved_on_defaults": target < float(adam["loss"][0]) if len(adam["loss"])
+            else None,
+        })
+    factor = evals["default"]["mean_ise"] / evals["adam"]["mean_ise"]
+    effort_ratio = (np.asarray(evals["adam"]["mean_rms_effort_per_coordinate"])
+                    / np.asarray(evals["default"]["mean_rms_effort_per_coordinate"]))
+    result = {
+        "controller": name, "training_controller": TRAINING_CONTROLLER[name],
+        "config": asdict(config), "bounds": {"lo": problem.space.lo, "hi": problem.space.hi,
+                                             "fields": problem.space.fields},
+        "training_reference": {"mean_ise": problem.ref_loss, "rms_effort": problem.ref_effort},
+        "train_indices": np.asarray(train.indices), "held_out_indices": np.asarray(held_out.indices),
+        "cost": cost, "adam": adam, "cmaes": cmaes, "held_out": evals, "comparison": comparison,
+        "held_out_ise_reduction": factor,
+        "held_out_effort_ratio_per_coordinate": effort_ratio,
+        "held_out_effort_not_raised": bool(np.all(effort_ratio <= 1.0 + EFFORT_RTOL)),
+        "tuned_params": tuned, "wall_s": time.perf_counter() - start,
+    }
+    return result
+
+
+def problem_dtype_of(ensemble):
+    return ensemble.state0.zeta.dtype
+
+
+def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64):
+    """Training members ``arange(members)`` and held-out ``HELD_OUT_OFFSET + arange(n)`` of the
+    default uncertainty spec (disjoint indices)."""
+    from jaxuvms.uncertainty import default_spec, sample_ensemble
+
+    spec = default_spec()
+    train = sample_ensemble(spec, np.arange(members), dtype=dtype)
+    held_out = sample_ensemble(spec, HELD_OUT_OFFSET + np.arange(held_out_members), dtype=dtype)
+    return spec, train, held_out
+
+
+def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
+    """Tune every config's controller; write gains.json, curves, report and tune.json."""
+    from jaxuvms.gains import save_gains
+    from jaxuvms.tune_report import write_tune_report
+
+    out = Path(out)
+    results = []
+    for config in configs:
+        _, train, held_out = tuning_ensembles(config.members, config.held_out_members)
+        results.append(tune_controller(config, train, held_out, out, resume, log))
+    meta = {"source": "jaxuvms tune", "task": "joint task (3.85), default mismatch",
+            "controllers": {r["controller"]: {
+                "held_out_ise_reduction": r["held_out_ise_reduction"],
+                "training_controller": r["training_controller"],
+                "members": r["config"]["members"], "duration_s": r["config"]["duration"],
+                "iterations": r["config"]["iterations"]} for r in results}}
+    gains_path = save_gains(out / "gains.json", {r["controller"]: r["tuned_params"]
+                                                for r in results}, meta)
+    written = [gains_path] + write_tune_report(results, out)
+    return {"results": results, "written": written}
+
+
+def cmd_tune(args) -> int:
+    jax.config.update("jax_enable_x64", True)
+    controllers = args.controller or ["NN", "DL"]
+    try:
+        configs = [TuneConfig(controller=c, members=args.members,
+                              held_out_members=args.held_out_members, duration=args.duration,
+                              iterations=args.iterations, cmaes_budget=args.cmaes_budget,
+                              learning_rate=args.learning_rate, cvar=args.cvar,
+                              seed=args.seed).validate()
+                   for c in controllers]
+    except ValueError as exc:
+        print(f"jaxuvms tune: {exc}", file=sys.stderr)
+        return 2
+    try:
+        done = run_tune(configs, Path(args.out), resume=args.resume)
+    except ValueError as exc:  # e.g. a state file of another configuration
+        print(f"jaxuvms tune: {exc}", file=sys.stderr)
+        return 2
+    for r in done["results"]:
+        c = r["comparison"]
+        line = (f"{r['controller']}: held-out mean ISE {r['held_out']['default']['mean_ise']:.3e}"
+                f" -> {r['held_out']['adam']['mean_ise']:.3e} (x{r['held_out_ise_reduction']:.2f}"
+                f" lower), RMS effort not raised: {r['held_out_effort_not_raised']}")
+        if "cmaes_final_loss" in c:
+            reach = c["adam_equivalents_to_reach_cmaes_final"]
+            line += (f"; CMA-ES final loss {c['cmaes_final_loss']:.3g} after "
+                     f"{c['cmaes_equivalents']:.0f} equivalents, Adam "
+                     + ("never reached it" if reach is None else
+                        f"reached it after {reach:.0f} ({c['fraction_of_cmaes_equivalents']:.2f})"))
+        print(line)
+    for path in done["written"]:
+        print(f"  wrote {path}")
+    return 0
+
+
+def _fraction(text):
+    value = float(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return value
+
+
+def add_tune_parser(subparsers) -> None:
+    """Register ``tune`` on an ``argparse`` subparsers object."""
+    from jaxuvms.cli import _positive_float, _positive_int
+
+    def nonneg_int(text):
+        value = int(text)
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+        return value
+
+    def nonneg_float(text):
+        value = float(text)
+        if not value >= 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+        return value
+
+    d = TuneConfig()
+    p = subparsers.add_parser(
+        "tune", help="gradient (Adam) gain tuning of NN/DL on an ensemble, CMA-ES baseline",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--controller", action="append", choices=sorted(TUNED_FIELDS),
+                   help="controller to tune (repeatable); default NN and DL")
+    p.add_argument("--iterations", type=nonneg_int, default=d.iterations,
+                   help=f"Adam iterations (default {d.iterations})")
+    p.add_argument("--members", type=_positive_int, default=d.members,
+                   help=f"training ensemble size (default {d.members})")
+    p.add_argument("--held-out-members", type=_positive_int, default=d.held_out_members,
+                   help=f"held-out ensemble size (default {d.held_out_members})")
+    p.add_argument("--duration", type=_positive_float, default=d.duration,
+                   help=f"rollout horizon in s (default {d.duration:g})")
+    p.add_argument("--learning-rate", type=_positive_float, default=d.learning_rate,
+                   help=f"Adam step in z units (default {d.learning_rate:g})")
+    p.add_argument("--cvar", type=_fraction, default=d.cvar,
+                   help="0: mean ISE (default); in (0, 1): CVaR of the members' ISE at that level")
+    p.add_argument("--cmaes-budget", type=nonneg_float, default=None,
+                   help="CMA-ES budget in forward-rollout equivalents (default: Adam's, "
+                        "iterations x measured gradient/forward ratio; 0 skips it)")
+    p.add_argument("--seed", type=int, default=d.seed, help="CMA-ES seed")
+    p.add_argument("--out", default="runs/tune", help="folder for gains.json, curves, report")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the state files in --out (same options required)")
+    p.set_defaults(func=cmd_tune)

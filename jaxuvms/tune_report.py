@@ -1,0 +1,169 @@
+"""Report of ``jaxuvms tune``: curves, before/after held-out table, Markdown and JSON.
+
+- ``tune_curves.png``: per controller, training loss vs forward-rollout equivalents for Adam
+  and CMA-ES (best so far, and each generation's best) in one panel; Adam's gradient norm per
+  iteration beside it.
+- ``tune_report.md``: bounds, cost conversion, before/after on the held-out ensemble (mean and
+  P90 total ISE, RMS effort per coordinate), and whether Adam reached CMA-ES's final loss with
+  <= 1/4 of its rollout equivalents.
+- ``tune.json``: everything above as numbers (histories included).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxuvms.simulate import COORDINATES
+from jaxuvms.tune import EFFORT_RTOL
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, (np.integer, np.bool_)):
+        return x.item()
+    if hasattr(x, "__dataclass_fields__"):
+        return {f: _jsonable(np.asarray(getattr(x, f))) for f in x.__dataclass_fields__}
+    return x
+
+
+def _curves(results, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxuvms.tune import adam_equivalents
+
+    fig, axes = plt.subplots(len(results), 2, figsize=(11, 3.6 * len(results)), squeeze=False)
+    for row, r in zip(axes, results):
+        adam, ratio = r["adam"], r["cost"]["grad_cost_ratio"]
+        ax = row[0]
+        if len(adam["loss"]):
+            ax.plot(adam_equivalents(len(adam["loss"]), ratio), adam["loss"], "o-", ms=3,
+                    label=f"Adam (1 gradient = {ratio:.1f} equivalents)")
+        cma = r["cmaes"]
+        if cma is not None and len(cma["evaluations"]):
+            ax.plot(cma["evaluations"], cma["best_loss"], "s-", ms=3,
+                    label=f"CMA-ES best so far (population {cma['popsize']})")
+            ax.plot(cma["evaluations"], cma["generation_best"], ".", alpha=0.5,
+                    label="CMA-ES generation best")
+        ax.axhline(1.0, color="grey", lw=0.8, ls=":", label="dissertation's gains")
+        ax.set_yscale("log")
+        ax.set_xlabel("forward-rollout equivalents")
+        ax.set_ylabel("training loss (default = 1)")
+        ax.set_title(f"{r['controller']} (trained as {r['training_controller']})")
+        ax.legend(fontsize=8)
+        ax = row[1]
+        if len(adam["grad_norm"]):
+            ax.semilogy(np.arange(len(adam["grad_norm"])), adam["grad_norm"], "o-", ms=3)
+        ax.axhline(r["config"]["clip_norm"], color="grey", lw=0.8, ls=":", label="clip norm")
+        ax.set_xlabel("Adam iteration")
+        ax.set_ylabel("|gradient| (z units)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _markdown(results) -> str:
+    lines = ["# Gain tuning (jaxuvms tune)", ""]
+    for r in results:
+        cfg, cost, cmp_ = r["config"], r["cost"], r["comparison"]
+        ev = r["held_out"]
+        lines += [
+            f"## {r['controller']}",
+            "",
+            f"Trained as `{r['training_controller']}` on members {int(r['train_indices'][0])}.."
+            f"{int(r['train_indices'][-1])} ({cfg['members']}), evaluated as "
+            f"`{r['controller']}` on held-out members {int(r['held_out_indices'][0])}.."
+            f"{int(r['held_out_indices'][-1])} ({cfg['held_out_members']}); horizon "
+            f"{cfg['duration']:g} s at dt = {cfg['dt'] * 1e3:g} ms; loss = "
+            + ("mean" if cfg["cvar"] == 0 else f"CVaR({cfg['cvar']:g})")
+            + f" total ISE / defaults' + {cfg['effort_weight']:g} x sum_c max(0, RMS effort "
+            f"ratio_c - {1 - cfg['effort_margin']:g}).",
+            "",
+            f"Cost: forward loss {cost['forward_s']:.3g} s, value and gradient "
+            f"{cost['gradient_s']:.3g} s (medians of {cost['repeats']}, same run): one gradient "
+            f"= **{cost['grad_cost_ratio']:.2f} forward-rollout equivalents**. Compile: "
+            f"forward {cost['forward_compile_s']:.0f} s, gradient {cost['gradient_compile_s']:.0f}"
+            f" s. Wall time of the job {r['wall_s']:.0f} s.",
+            "",
+            "| gains | mean ISE | P90 ISE | max ISE | diverged | RMS effort x,y,z,phi,theta,psi,"
+            "q1,q2,q3 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for label, e in ev.items():
+            eff = ", ".join(f"{v:.3g}" for v in e["mean_rms_effort_per_coordinate"])
+            lines.append(f"| {label} | {e['mean_ise']:.4g} | {e['p90_ise']:.4g} | "
+                         f"{e['max_ise']:.4g} | {e['diverged']}/{e['members']} | {eff} |")
+        ratio = np.asarray(r["held_out_effort_ratio_per_coordinate"])
+        worst = int(np.argmax(ratio))
+        raised = np.flatnonzero(ratio > 1 + EFFORT_RTOL)
+        lines += [
+            "",
+            f"Held-out mean ISE reduction (default / Adam-tuned): "
+            f"**x{r['held_out_ise_reduction']:.3g}**. RMS effort tuned/default per coordinate: "
+            f"max {ratio.max():.4f} ({COORDINATES[worst]}); effort "
+            + ("not raised on any coordinate." if raised.size == 0
+               else "RAISED on " + ", ".join(f"{COORDINATES[i]} (x{ratio[i]:.4f})"
+                                             for i in raised) + "."),
+            "",
+        ]
+        if "cmaes_final_loss" in cmp_:
+            reach = cmp_["adam_equivalents_to_reach_cmaes_final"]
+            verdict = ("never reached it" if reach is None else
+                       f"reached it after {reach:.0f} equivalents "
+                       f"({cmp_['fraction_of_cmaes_equivalents']:.2f} of CMA-ES's)")
+            if len(r["adam"]["loss"]) and cmp_["cmaes_final_loss"] >= r["adam"]["loss"][0]:
+                verdict += (" - but CMA-ES never improved on the dissertation's gains "
+                            f"(loss {r['adam']['loss'][0]:.4g}) within its budget, so this "
+                            "comparison says little")
+            lines.append(
+                f"CMA-ES (same loss, ensemble and parameterisation): final training loss "
+                f"{cmp_['cmaes_final_loss']:.4g} after {cmp_['cmaes_equivalents']:.0f} "
+                f"equivalents; Adam's best {cmp_['adam_final_loss']:.4g} after "
+                f"{cmp_['adam_equivalents']:.0f}; Adam {verdict}. Target <= 1/4: "
+                f"**{'met' if cmp_['meets_quarter_budget'] else 'NOT met'}**.")
+        else:
+            lines.append("CMA-ES baseline skipped (budget 0).")
+        lines.append("")
+        lines.append("Tuned gains (bounds lo..hi):")
+        lines.append("")
+        tuned = r["tuned_params"]
+        i = 0
+        for f in r["bounds"]["fields"]:
+            value = np.ravel(np.asarray(getattr(tuned, f)))
+            lo = r["bounds"]["lo"][i:i + value.size]
+            hi = r["bounds"]["hi"][i:i + value.size]
+            i += value.size
+            lines.append(f"- `{f}`: " + ", ".join(
+                f"{v:.4g} [{a:.3g}..{b:.3g}]" for v, a, b in zip(value, lo, hi)))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_tune_report(results: list, out: Path) -> list:
+    """Write the curves PNG, Markdown report and JSON into ``out``; return the paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    try:
+        written.append(_curves(results, out / "tune_curves.png"))
+    except ImportError:  # plotting is the optional "plot" extra
+        pass
+    md = out / "tune_report.md"
+    md.write_text(_markdown(results))
+    js = out / "tune.json"
+    js.write_text(json.dumps(_jsonable(results), indent=1) + "\n")
+    return written + [md, js]

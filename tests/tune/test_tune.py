@@ -1,0 +1,195 @@
+"""Gain tuning: parameterisation, loss gradient vs central differences, Adam, resume, CMA-ES.
+
+One tiny problem (NN, 2 training members of the default uncertainty spec, 200 steps) is shared
+by the module so the reverse-mode closed loop compiles once.
+"""
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxuvms.control import CONTROLLERS, nominal_model, scenario_plant
+from jaxuvms.dynamics import mass_matrix
+from jaxuvms.tune import (
+    HELD_OUT_OFFSET,
+    TUNED_FIELDS,
+    TuneConfig,
+    compiled_functions,
+    equivalents_to_reach,
+    gain_bounds,
+    gain_space,
+    gains_from_z,
+    make_problem,
+    params_from_z,
+    run_adam,
+    run_cmaes,
+    tuning_ensembles,
+    z_from_gains,
+    z_from_params,
+)
+
+TINY = TuneConfig(controller="NN", members=2, held_out_members=2, duration=0.2, decimation=10,
+                  iterations=4, learning_rate=0.1)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    _, train, held_out = tuning_ensembles(TINY.members, TINY.held_out_members)
+    problem = make_problem(TINY, train)
+    fwd, grad = compiled_functions(problem)
+    return problem, fwd, grad, train, held_out
+
+
+@pytest.fixture(scope="module")
+def straight_run(tiny, tmp_path_factory):
+    problem, fwd, grad, *_ = tiny
+    return run_adam(problem, grad, fwd, tmp_path_factory.mktemp("a") / "s.npz", log=False)
+
+
+def _nominal():
+    return nominal_model(scenario_plant("default"), "default")
+
+
+@pytest.mark.parametrize("name", sorted(TUNED_FIELDS))
+def test_parameterisation_round_trip_and_bounds(name):
+    space = gain_space(name, _nominal())
+    defaults = CONTROLLERS[name].default_params(jnp.float64)
+    z0 = z_from_params(space, defaults)
+    back = params_from_z(space, jnp.asarray(z0), defaults)
+    for f in defaults.__dataclass_fields__:
+        np.testing.assert_allclose(getattr(back, f), getattr(defaults, f), rtol=1e-12)
+    z = np.random.default_rng(0).normal(scale=30.0, size=space.dim)
+    g = np.asarray(gains_from_z(space, jnp.asarray(z)))
+    assert np.all(g >= space.lo) and np.all(g <= space.hi) and np.all(g > 0)
+    np.testing.assert_allclose(z_from_gains(space, gains_from_z(space, jnp.asarray(z0))), z0,
+                               atol=1e-9)
+    with pytest.raises(ValueError, match="inside the box"):
+        z_from_gains(space, space.hi * 1.01)
+
+
+def test_nn_box_is_hurwitz_everywhere():
+    """e''' + K_D e'' + K_P e' + K_I e: Hurwitz iff K_D K_P > K_I; check the box's worst corner."""
+    b = gain_bounds("NN", _nominal())
+    assert np.all(b["k_d"][0] * b["k_p"][0] > b["k_i"][1])
+    for kd, kp, ki in [(b["k_d"][0], b["k_p"][0], b["k_i"][1]),
+                       (b["k_d"][1], b["k_p"][1], b["k_i"][0])]:
+        for j in range(9):
+            roots = np.roots([1.0, kd[j], kp[j], ki[j]])
+            assert np.all(roots.real < 0)
+            assert np.all(-roots.real * 1e-3 <= 0.4 + 1e-12)  # <= 0.4 per 1 ms step
+
+
+def test_dl_mu_bound_is_the_sliding_pole_limit():
+    """mu_max = lambda_min(M) / dt from an independent eigenvalue scan of the nominal M."""
+    from jaxuvms.control import joint_task
+
+    nominal = _nominal()
+    b = gain_bounds("DL", nominal)
+    lam = min(np.linalg.eigvalsh(np.asarray(mass_matrix(nominal, joint_task(
+        k, jnp.asarray(1e-3)).pos))).min() for k in range(0, 20001, 125))
+    assert b["mu"][1] == pytest.approx(lam / 1e-3, rel=2e-2)
+    assert 50.0 < b["mu"][1] < 150.0  # the default fits, the printed 150 does not
+    assert b["rho_w"][1] == pytest.approx(0.003 / 1e-3)
+
+
+def test_held_out_indices_disjoint(tiny):
+    *_, train, held_out = tiny
+    assert set(train.indices).isdisjoint(held_out.indices)
+    assert held_out.indices[0] == HELD_OUT_OFFSET
+
+
+def test_loss_gradient_matches_central_differences(tiny):
+    problem, fwd, grad, *_ = tiny
+    z0 = z_from_params(problem.space, problem.base)
+    z = jnp.asarray(z0 + np.random.default_rng(1).normal(scale=0.2, size=z0.size))
+    (loss, aux), g = grad(z)
+    assert np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))
+    assert float(aux["diverged"]) == 0
+    h = 1e-5
+    for i in (0, 7, 10, 16, 26, 27):  # k_p x, k_p q2, k_d y, k_d q2, k_i q3, gamma
+        e = np.zeros(z0.size)
+        e[i] = h
+        fd = (float(fwd(z + e)[0]) - float(fwd(z - e)[0])) / (2 * h)
+        assert float(g[i]) == pytest.approx(fd, rel=1e-4, abs=1e-9 * float(loss)), i
+
+
+def test_adam_reduces_training_loss(tiny, straight_run):
+    problem, fwd, *_ = tiny
+    hist = straight_run
+    assert hist["loss"][0] == pytest.approx(1.0, rel=1e-9)  # the defaults score 1
+    assert hist["final_loss"] < 0.95 * hist["loss"][0]
+    assert np.all(np.isfinite(hist["grad_norm"])) and np.all(hist["grad_norm"] > 0)
+    assert hist["z"].shape == (TINY.iterations + 1, problem.space.dim)
+    # the logged loss is the loss of the iterate it is logged with
+    assert float(fwd(jnp.asarray(hist["z"][2]))[0]) == pytest.approx(hist["loss"][2], rel=1e-12)
+
+
+def test_resume_gives_identical_iterates(tiny, straight_run, tmp_path):
+    problem, fwd, grad, *_ = tiny
+    path = tmp_path / "state.npz"
+    first = problem._replace(config=replace(TINY, iterations=2))
+    part = run_adam(first, grad, fwd, path, log=False)
+    assert part["z"].shape[0] == 3
+    resumed = run_adam(problem, grad, fwd, path, resume=True, log=False)
+    np.testing.assert_array_equal(resumed["z"], straight_run["z"])
+    np.testing.assert_array_equal(resumed["loss"], straight_run["loss"])
+    other = problem._replace(config=replace(TINY, learning_rate=0.2))
+    with pytest.raises(ValueError, match="another tuning configuration"):
+        run_adam(other, grad, fwd, path, resume=True, log=False)
+
+
+def test_cmaes_counts_rollout_equivalents_and_resumes(tiny, tmp_path):
+    problem, fwd, *_ = tiny
+    calls = []
+
+    def counted(z):
+        calls.append(1)
+        return fwd(z)
+
+    budget = 40
+    hist = run_cmaes(problem, counted, budget, tmp_path / "c.npz", log=False)
+    pop = hist["popsize"]
+    assert pop == 4 + int(3 * np.log(problem.space.dim))
+    assert len(calls) == hist["evaluations"][-1] == pop * len(hist["evaluations"])
+    assert hist["evaluations"][-1] <= budget < hist["evaluations"][-1] + pop
+    assert np.all(np.diff(hist["best_loss"]) <= 0)
+    assert float(fwd(jnp.asarray(hist["best_z"][-1]))[0]) == pytest.approx(
+        hist["best_loss"][-1], rel=1e-12)
+    # interrupted after one generation, resumed: same generations as straight through
+    run_cmaes(problem, fwd, pop, tmp_path / "r.npz", log=False)
+    resumed = run_cmaes(problem, fwd, budget, tmp_path / "r.npz", resume=True, log=False)
+    np.testing.assert_array_equal(resumed["best_z"], hist["best_z"])
+    np.testing.assert_array_equal(resumed["evaluations"], hist["evaluations"])
+
+
+def test_equivalents_to_reach_counts_gradients_at_the_ratio():
+    adam = {"loss": np.array([1.0, 0.8, 0.5, 0.4]), "final_loss": 0.3}
+    assert equivalents_to_reach(adam, 3.0, 0.9) == 6.0  # z[1] known after 2 gradients
+    assert equivalents_to_reach(adam, 3.0, 0.5) == 9.0
+    assert equivalents_to_reach(adam, 3.0, 0.35) == 13.0  # 4 gradients + 1 forward
+    assert equivalents_to_reach(adam, 3.0, 0.1) is None
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="controller"):
+        TuneConfig(controller="BS").validate()
+    with pytest.raises(ValueError, match="duration"):
+        TuneConfig(duration=0.5).validate()
+    with pytest.raises(ValueError, match="dt"):
+        TuneConfig(dt=2e-3).validate()
+    with pytest.raises(ValueError, match="cvar"):
+        TuneConfig(cvar=1.0).validate()
+
+
+def test_cvar_loss_is_mean_of_the_worst_members():
+    from jaxuvms.tune import ensemble_loss
+
+    ise = jnp.array([1.0, 4.0, 2.0, 8.0])
+    none = jnp.zeros(4, bool)
+    assert float(ensemble_loss(ise, none, 0.0, 1.0)) == pytest.approx(3.75)
+    assert float(ensemble_loss(ise, none, 0.5, 2.0)) == pytest.approx(3.0)  # (4 + 8) / 2 / 2
+    assert float(ensemble_loss(ise, jnp.array([0, 0, 0, 1], bool), 0.0, 1.0)) == pytest.approx(
+        3.75 + 10.0 / 4)
