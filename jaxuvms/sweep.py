@@ -138,7 +138,8 @@ def _controller_params(config: SweepConfig, gains: dict | None) -> dict:
     if unknown:
         raise ValueError(f"gains: unknown controllers {unknown}; allowed {sorted(CONTROLLERS)}")
     dtype = jnp.dtype(config.dtype)
-    return {name: gains[name] if name in gains else CONTROLLERS[name].default_params(dtype)
+    cast = functools.partial(jax.tree_util.tree_map, lambda x: jnp.asarray(x, dtype))
+    return {name: cast(gains[name]) if name in gains else CONTROLLERS[name].default_params(dtype)
             for name in config.controllers}
 
 
@@ -445,8 +446,11 @@ def cmd_sweep(args) -> int:
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2
     if not result["complete"]:
-        print(f"sweep stopped before the end (--max-chunks); continue with --resume --out "
-              f"{args.out}", file=sys.stderr)
+        why = ("stopped by --max-chunks" if args.max_chunks is not None else
+               f"process {jax.process_index()} of {jax.process_count()} wrote its chunks; "
+               "process 0 writes the report")
+        print(f"sweep incomplete ({why}); continue or merge with --resume --out {args.out}",
+              file=sys.stderr)
         return 0
     summary = summarize(result)
     written = write_sweep_report(result, summary, Path(args.out))

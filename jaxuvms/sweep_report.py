@@ -15,19 +15,18 @@ the statistics; it counts as a failure instead):
   worst 10% when 10% of the sample is a whole number of members);
 - failure probability ``k / n`` (``k`` diverged members of ``n``) with the 95% Wilson score
   interval and the exact (Clopper-Pearson) interval;
-- first-order sensitivity of the total ISE to each factor. Estimator: the bias-corrected
-  correlation ratio on the sample itself (no extra design). The unit-cube coordinate of factor
-  ``i`` is cut into ``B`` equiprobable bins (``B`` the power of two nearest ``sqrt(n)``, at least
-  2; on a Sobol' sample of 2^m members every bin then holds the same count), and
-  ``S_i = (SS_between - (B - 1) MS_within) / SS_total`` (ANOVA epsilon-squared, which removes the
-  ``(B - 1)/(n - 1)`` upward bias of the plain ratio ``SS_between / SS_total`` under independent
-  draws: methods "random" and "lhs"). On a scrambled Sobol' sample the bin means are far less
-  noisy than under independent draws (a factor without effect gave SS_between ~ 0, so the
-  correction went to -(B - 1)/(n - B)), and the plain ratio is used; it is then biased upwards
-  by at most about ``noise_level_iid = (B - 1)/(n - 1)``, reported beside it. It estimates
-  ``Var(E[Y | X_i]) / Var(Y)`` for independent factors, catches non-monotonic effects, and is
-  noisy at small ``n`` (standard error ~ ``1/sqrt(n)``); Spearman's rank correlation is reported
-  beside it (signed, monotonic effects only). Needs at least 16 finite members.
+- first-order sensitivity of the total ISE to each factor, ``S_i ~ Var(E[Y | X_i]) / Var(Y)``,
+  by an additive quadratic surrogate fitted to the sample itself (no extra design): least
+  squares of ``Y`` on ``1, z_i, z_i^2`` for all factors at once (``z_i`` the factor's unit-cube
+  coordinate minus 1/2), ``S_i`` the variance of factor ``i``'s fitted part over that of ``Y``.
+  Fitting all factors jointly matters on a Sobol' sample: in 19 dimensions its 2-D projections
+  are far from balanced at small ``n`` (at ``n = 64`` some pairs of coordinates fall in only 16 of
+  the 8 x 8 cells of their top three bits), so a per-factor estimator (binned conditional means)
+  attributes one factor's effect to another; the joint fit does not. It captures monotonic and
+  U-shaped effects (an initial offset whose sign does not matter), not oscillating ones, and
+  puts interactions in the residual. Under a factor without effect it reads about
+  ``noise_level = 2 / (n - 1)`` (reported). Needs ``n >= 2 d + 17`` finite members; reliable from a
+  few hundred. Spearman's rank correlation is reported beside it (signed, monotonic effects).
 
 Figures (matplotlib optional, as in ``report.py``): histogram and box plot of the total ISE per
 controller.
@@ -47,7 +46,6 @@ from jaxuvms.uncertainty import factor_values
 
 QUANTILES = (50, 90, 95, 99)
 CVAR_ALPHA = 0.9
-MIN_SENSITIVITY_MEMBERS = 16
 
 
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -86,37 +84,23 @@ def cvar(x, alpha: float = CVAR_ALPHA) -> float:
     return float(var + np.mean(np.maximum(x - var, 0.0)) / (1 - alpha))
 
 
-def _bins(n: int) -> int:
-    return max(2, 2 ** int(round(math.log2(math.sqrt(n)))))
-
-
-def first_order_sensitivity(unit, y, bins: int | None = None,
-                            bias_correction: bool = True) -> np.ndarray:
-    """Correlation ratio of ``y`` on each column of ``unit`` (module doc), bias-corrected for
-    independent draws (``bias_correction``), plain for a scrambled Sobol' sample."""
+def first_order_sensitivity(unit, y) -> np.ndarray:
+    """First-order indices of ``y`` on the columns of ``unit`` by the joint additive quadratic
+    least-squares fit of the module docstring."""
     unit = np.asarray(unit, np.float64)
     y = np.asarray(y, np.float64)
-    n = y.size
-    if unit.shape[0] != n or n < 4:
-        raise ValueError(f"sensitivity: need >= 4 members and one row of unit per member, "
-                         f"got {unit.shape} and {n}")
-    b = _bins(n) if bins is None else bins
-    total = np.sum((y - y.mean()) ** 2)
-    out = np.zeros(unit.shape[1])
-    if total == 0:
-        return out
-    for j in range(unit.shape[1]):
-        label = np.minimum((unit[:, j] * b).astype(int), b - 1)
-        count = np.bincount(label, minlength=b)
-        sums = np.bincount(label, weights=y, minlength=b)
-        used = count > 0
-        means = sums[used] / count[used]
-        between = np.sum(count[used] * (means - y.mean()) ** 2)
-        within = total - between
-        groups = int(used.sum())
-        penalty = (groups - 1) * within / max(n - groups, 1) if bias_correction else 0.0
-        out[j] = (between - penalty) / total
-    return out
+    n, d = unit.shape
+    if y.shape != (n,) or n < 2 * d + 17:
+        raise ValueError(f"sensitivity: need n >= 2 d + 17 = {2 * d + 17} members with one "
+                         f"row of unit each, got unit {unit.shape}, y {y.shape}")
+    var = y.var()
+    if var == 0:
+        return np.zeros(d)
+    z = unit - 0.5
+    basis = np.concatenate([np.ones((n, 1)), z, z**2 - np.mean(z**2, axis=0)], axis=1)
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    parts = z * coef[1:d + 1] + (z**2 - np.mean(z**2, axis=0)) * coef[d + 1:]
+    return parts.var(axis=0) / var
 
 
 def rank_correlation(x, y) -> np.ndarray:
@@ -185,19 +169,16 @@ def summarize(result: dict) -> dict:
                         "exact_95": list(exact_interval(k, n))}
         if k:
             s["failure"]["diverged_members"] = col["index"][col["diverged"]].tolist()[:50]
-        if ok.sum() >= MIN_SENSITIVITY_MEMBERS:
+        if ok.sum() >= 2 * spec.dim + 17:
             y = col["ise_total"][ok]
             s["sensitivity_ise_total"] = {
-                "estimator": "correlation ratio Var(E[ISE | bin of the factor's unit "
-                             f"coordinate]) / Var(ISE), {_bins(int(ok.sum()))} equiprobable bins, "
-                             "bias-corrected (epsilon-squared) unless the sample is Sobol'; "
-                             "noise_level_iid = (B - 1)/(n - 1) is the plain ratio's expected value "
-                             "for a factor without effect under independent draws; Spearman rank "
-                             "correlation beside it",
-                "bias_corrected": spec.method != "sobol",
-                "noise_level_iid": (_bins(int(ok.sum())) - 1) / (int(ok.sum()) - 1),
-                "first_order": dict(zip(names, first_order_sensitivity(
-                    m["unit"][ok], y, bias_correction=spec.method != "sobol").tolist())),
+                "estimator": "first-order index from a joint additive quadratic least-squares "
+                             "fit of the total ISE on every factor's unit-cube coordinate "
+                             "(jaxuvms.sweep_report docstring); noise_level = 2/(n - 1) is what "
+                             "a factor without effect reads; Spearman rank correlation beside it",
+                "noise_level": 2 / (int(ok.sum()) - 1),
+                "first_order": dict(zip(names, first_order_sensitivity(m["unit"][ok], y)
+                                        .tolist())),
                 "spearman": dict(zip(names, rank_correlation(col["values"][ok], y).tolist())),
             }
         controllers[name] = s
@@ -292,7 +273,7 @@ def _markdown(s: dict, figures: list) -> str:
             top = sorted(sens["first_order"].items(), key=lambda kv: -kv[1])[:5]
             lines += [f"Largest first-order sensitivities of {name}'s total ISE: " + ", ".join(
                 f"{k} {v:.2f} (Spearman {sens['spearman'][k]:+.2f})" for k, v in top)
-                + f" (a factor without effect reads up to ~{sens['noise_level_iid']:.2f} at this "
+                + f" (a factor without effect reads up to ~{sens['noise_level']:.2f} at this "
                 "sample size)."]
     lines.append("")
     if figures:

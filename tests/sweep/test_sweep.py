@@ -80,6 +80,16 @@ def test_resume_refuses_a_different_sweep(tmp_path):
         run_sweep(config, SPEC, gains={"BS": other}, out=out, resume=True, progress=False)
 
 
+def test_gains_reach_the_controller(chunked):
+    config = SweepConfig(**{**CONFIG.__dict__, "chunk": 1, "members": 2})
+    softer = BS.default_params(jnp.float64).replace(lambda1=jnp.asarray(25.0))
+    res = run_sweep(config, SPEC, gains={"BS": softer}, progress=False)
+    ise, default = res["members"]["BS"]["ise"], chunked["ise"][:2]
+    assert np.all(np.abs(ise[:, 6:] / default[:, 6:] - 1) > 1e-3)
+    assert res["manifest"]["gains_sha256"]["BS"] != run_sweep(
+        config, SPEC, max_chunks=0, progress=False)["manifest"]["gains_sha256"]["BS"]
+
+
 def test_process_split_merges_to_the_same_sweep(tmp_path, chunked):
     config = SweepConfig(**{**CONFIG.__dict__, "chunk": 1, "members": 5})
     assert assigned_chunks(5, 1, 2) == [1, 3]

@@ -16,6 +16,7 @@ from jaxuvms.sweep_report import (
     rank_correlation,
     wilson_interval,
 )
+from jaxuvms.uncertainty import default_spec, sample_unit
 
 
 def test_wilson_interval_hand_values_and_scipy():
@@ -50,24 +51,38 @@ def test_percentiles_and_cvar_hand_values():
 
 
 def test_sensitivity_recovers_planted_first_order_indices():
-    # Y = 4 X1 + 2 cos(2 pi X2), X3 unused: Var = 16/12 + 2, S = (0.4, 0.6, 0)
-    u = qmc.Sobol(3, rng=np.random.default_rng(1)).random_base2(10)
-    y = 4 * u[:, 0] + 2 * np.cos(2 * np.pi * u[:, 1])
-    s = first_order_sensitivity(u, y, bias_correction=False)
-    np.testing.assert_allclose(s, [0.4, 0.6, 0.0], atol=0.01)
-    # independent draws: the bias-corrected ratio, noisier
-    r = np.random.default_rng(2).random((1024, 3))
-    yr = 4 * r[:, 0] + 2 * np.cos(2 * np.pi * r[:, 1])
-    np.testing.assert_allclose(first_order_sensitivity(r, yr), [0.4, 0.6, 0.0], atol=0.04)
-    # the non-monotonic effect is invisible to the rank correlation, not to the estimator
-    rho = rank_correlation(u, y)
-    assert abs(rho[1]) < 0.1 and rho[0] > 0.5
+    # Y = 4 X1 + 8 (X2 - 1/2)^2, X3 unused: Var = 16/12 + 64/180, S = (0.7895, 0.2105, 0)
+    v1, v2 = 16 / 12, 64 / 180
+    expected = [v1 / (v1 + v2), v2 / (v1 + v2), 0.0]
+    for u, atol in ((qmc.Sobol(3, rng=np.random.default_rng(1)).random_base2(10), 1e-5),
+                    (np.random.default_rng(2).random((1024, 3)), 0.02)):
+        y = 4 * u[:, 0] + 8 * (u[:, 1] - 0.5) ** 2
+        np.testing.assert_allclose(first_order_sensitivity(u, y), expected, atol=atol)
+        noisy = y + np.random.default_rng(3).normal(0, 0.3, y.size)  # 5% of the variance
+        s = first_order_sensitivity(u, noisy)
+        np.testing.assert_allclose(s, np.array(expected) * 0.95, atol=0.03)
+        # the U-shaped effect is invisible to the rank correlation, not to the estimator
+        rho = rank_correlation(u, y)
+        assert abs(rho[1]) < 0.1 and rho[0] > 0.8
 
 
-def test_sensitivity_bias_correction_on_noise():
+def test_sensitivity_is_not_fooled_by_sobol_aliasing():
+    """64 Sobol' points in 19 dimensions: coordinates 1 and 13 share only 16 of the 8 x 8 cells
+    of their top three bits, so per-factor bin means of 13 would carry the effect of 1."""
+    u = sample_unit(default_spec(), np.arange(64))
+    b = np.minimum((u * 8).astype(int), 7)
+    assert len(set(zip(b[:, 1], b[:, 13]))) == 16  # the aliasing is there
+    bin_means = np.array([u[b[:, 13] == k, 1].mean() for k in range(8)])
+    assert bin_means.var() / u[:, 1].var() > 0.5  # a binned estimator would see it
+    y = 4 * u[:, 1] + 0.5 * np.cos(2 * np.pi * u[:, 7])
+    s = first_order_sensitivity(u, y)
+    assert s[1] > 0.9 and abs(s[13]) < 2 / 63 and np.all(np.delete(s, [1, 7]) < 2 / 63)
+
+
+def test_sensitivity_on_noise_reads_the_noise_level():
     rng = np.random.default_rng(4)
     u, y = rng.random((256, 4)), rng.normal(size=256)
     s = first_order_sensitivity(u, y)
-    plain_bias = (16 - 1) / (256 - 1)  # expected SS_between / SS_total with 16 bins
-    assert np.all(np.abs(s) < plain_bias)
-    assert abs(s.mean()) < 0.02
+    assert np.all(s < 4 * 2 / 255) and abs(s.mean() - 2 / 255) < 2 / 255
+    with pytest.raises(ValueError, match="n >= 2 d"):
+        first_order_sensitivity(u[:20], y[:20])
