@@ -143,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_hardware_parser(sub)
     from jaxuvms.tune import add_tune_parser
     add_tune_parser(sub)
+    from jaxuvms.sweep import add_sweep_parser
+    add_sweep_parser(sub)
     return parser
 
 
