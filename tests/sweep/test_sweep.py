@@ -148,9 +148,12 @@ def test_cli_sweep_writes_the_report(tmp_path, batch8):
 
     gains = tmp_path / "gains.json"
     save_gains(gains, {"BS": BS.default_params(jnp.float64)}, {"note": "defaults"})
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(default_spec(seed=0).to_toml())  # --seed 3 overrides its seed
     out = tmp_path / "cli"
     argv = ["sweep", "--out", str(out), "--members", "8", "--controller", "BS",
-            "--duration", "0.3", "--chunk", "8", "--seed", "3", "--gains", str(gains)]
+            "--duration", "0.3", "--chunk", "8", "--spec", str(spec_file), "--seed", "3",
+            "--gains", str(gains)]
     assert main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     bs = summary["controllers"]["BS"]
