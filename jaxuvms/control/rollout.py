@@ -68,7 +68,7 @@ class ClosedLoop(NamedTuple):
     t: jax.Array  # (n,) s, t = k dt at each sample
     zeta: jax.Array  # (n, 9)
     xi: jax.Array  # (n, 9)
-    zeta_d: jax.Array  # (n, 9) reference at the sample
+    zeta_d: jax.Array  # (n, 9) reference at the sample ((n, d) with an ``output`` of size d)
     tau: jax.Array  # (n, 9) input applied at the sample
     metrics: Metrics
     final: State
