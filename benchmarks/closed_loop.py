@@ -12,8 +12,14 @@ In one process:
      the same batch and horizon, and XLA's temporary memory (compiled memory analysis) for two
      horizons, with and without checkpointing, so one sees whether memory grows with the
      horizon.
-  3. Yardstick in the same run: MuJoCo's C step (mj_step loop and mujoco.rollout) on the
-     rigid-only model exported by jaxuvms.interop.mujoco.
+  3. Yardstick in the same run: MuJoCo's C step (mj_step loop, mujoco.rollout single member
+     and batched on 1 and 2 threads) on the rigid-only model exported by jaxuvms.interop.mujoco.
+  4. Where the time goes, B = 1024 float64: each part alone in a lax.scan of the same length as
+     the closed loop (plant RK4 step; each controller's update; the controllers' nominal model
+     ``dynamics.nominal.nominal_torque``), its time per member-step and, except for the plant
+     (see step_throughput.py), XLA's FLOP count per member-step (cost analysis of one vmapped
+     evaluation); the rest of the closed loop is the rollout's bookkeeping (reference, validity
+     checks, metrics, selects).
 Results go to --out (default benchmarks/results/closed_loop.json), rewritten after every
 measurement, so an interrupted run keeps what it measured.
 """
@@ -49,7 +55,9 @@ from jaxuvms.control import (  # noqa: E402
     nominal_model,
     scenario_plant,
 )
-from jaxuvms.dynamics import State, rigid_body_only, seed_uvms  # noqa: E402
+from jaxuvms.control.references import joint_task  # noqa: E402
+from jaxuvms.dynamics import State, rigid_body_only, seed_uvms, step  # noqa: E402
+from jaxuvms.dynamics.nominal import nominal_torque  # noqa: E402
 
 DT = 1e-3
 
@@ -163,9 +171,101 @@ def measure_mujoco(n_steps):
     start = time.perf_counter()
     mj_rollout.rollout(model, data, state, nstep=n_steps)
     rollout_us = 1e6 * (time.perf_counter() - start) / n_steps
+    batched = {}
+    batch, nstep = 1024, max(20, n_steps // 20)
+    states = np.repeat(state, batch, axis=0)
+    out = np.empty((batch, nstep, state.shape[1]))
+    for threads in (1, 2):
+        datas = [mujoco.MjData(model) for _ in range(threads)]
+        with mj_rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
+            pool.rollout(model, datas, states, nstep=2, state=out[:, :2])  # warm-up
+            best = np.inf
+            for _ in range(3):
+                start = time.perf_counter()
+                pool.rollout(model, datas, states, nstep=nstep, state=out)
+                best = min(best, time.perf_counter() - start)
+        batched[f"{threads}_thread"] = 1e6 * best / (batch * nstep)
     return {"mj_step_python_loop_us": loop_us, "rollout_c_loop_us": rollout_us,
+            "rollout_batched_1024_us": batched,
             "model": "rigid-only UVMS MJCF (jaxuvms.interop.mujoco), RK4, 1 ms",
             "mujoco": mujoco.__version__}
+
+
+def _flops_per_member(fn, args, batch):
+    """XLA's FLOP count of one vmapped evaluation of ``fn``, per member (None if unavailable)."""
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    return None if not cost or "flops" not in cost else float(cost["flops"]) / batch
+
+
+def measure_parts(batch, n_steps, dtype_name="float64"):
+    """Each part of the closed loop alone, per member-step: time in a scan of ``n_steps``
+    (best of 3) and XLA FLOPs of one evaluation. States near the joint task's start."""
+    dtype = jnp.dtype(dtype_name)
+    rng = np.random.default_rng(1)
+    plants = _plants(batch, dtype)
+    nominal = nominal_model(scenario_plant("default", dtype))
+    zeta = jnp.asarray(joint_task_initial_zeta(np.float64) + 0.01 * rng.normal(size=(batch, 9)),
+                       dtype)
+    xi = jnp.asarray(0.01 * rng.normal(size=(batch, 9)), dtype)
+    dt = jnp.asarray(DT, dtype)
+    parts = {}
+
+    def record(name, scanned, one, args):
+        fn = jax.jit(scanned)
+        start = time.perf_counter()
+        compiled = fn.lower(*args).compile()
+        compile_s = time.perf_counter() - start
+        seconds = _best_time(compiled, *args)
+        parts[name] = {"us_per_member_step": 1e6 * seconds / (batch * n_steps),
+                       "flops_per_member_step": None if one is None else _flops_per_member(
+                           one, args, batch),
+                       "compile_s": compile_s}
+        flops = parts[name]["flops_per_member_step"]
+        print(f"[parts] {name:28s} {parts[name]['us_per_member_step']:8.3f} us/member-step, "
+              f"{flops or float('nan'):9.0f} FLOP", flush=True)
+
+    tau0 = jnp.zeros((batch, 9), dtype)
+
+    def plant_scan(pl, z, x, tau):
+        def body(s, _):
+            return jax.vmap(lambda p, s1, t: step(p, s1, t, dt))(pl, s, tau), None
+        return jax.lax.scan(body, State(z, x), None, length=n_steps)[0]
+
+    # no FLOP count for the plant here: compiling its unrolled vmapped step alone took over
+    # 10 minutes on the loaded machine; step_throughput.py reports its FLOPs
+    record("plant RK4 step", plant_scan, None, (plants, zeta, xi, tau0))
+
+    def nominal_one(z, x, y, a):
+        return jax.vmap(lambda *v: nominal_torque(nominal, *v))(z, x, y, a)
+
+    def nominal_scan(z, x, y, a):
+        def body(acc, _):  # the carry feeds back so the loop body is not hoisted
+            return acc + 1e-9 * nominal_one(z + acc, x + acc, y, a), None
+        return jax.lax.scan(body, jnp.zeros_like(x), None, length=n_steps)[0]
+
+    record("nominal model (RNEA)", nominal_scan, nominal_one, (zeta, xi, xi, xi))
+
+    for controller in (BS, NN, DL):
+        params = controller.default_params(dtype)
+        cstate = jax.vmap(lambda _: controller.init(params))(jnp.arange(batch))
+
+        def update_one(cs, z, x, k, controller=controller, params=params):
+            ref = joint_task(k, dt)
+            return jax.vmap(lambda s, zz, xx: controller.update(params, s, nominal, zz, xx, ref,
+                                                                 dt))(cs, z, x)
+
+        def update_scan(cs, z, x, update_one=update_one):
+            def body(carry, k):
+                cs, acc = carry
+                cs, tau = update_one(cs, z + 1e-9 * acc, x + 1e-9 * acc, k)
+                return (cs, acc + tau), None
+            return jax.lax.scan(body, (cs, jnp.zeros_like(x)), jnp.arange(n_steps))[0]
+
+        record(f"{controller.name} update", update_scan,
+               lambda cs, z, x, u=update_one: u(cs, z, x, 0), (cstate, zeta, xi))
+    return parts
 
 
 def main(argv=None):
@@ -175,7 +275,7 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(HERE, "results", "closed_loop.json"))
     args = ap.parse_args(argv)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    batches = (1, 64, 1024) if args.quick else (1, 16, 256, 1024, 4096)
+    batches = (1, 1024) if args.quick else (1, 16, 256, 1024, 4096)
     if args.full:
         batches += (16384,)
     results = {"meta": {"command": " ".join(["python", "benchmarks/closed_loop.py"]
@@ -183,9 +283,12 @@ def main(argv=None):
                         "date": time.strftime("%Y-%m-%d %H:%M:%S"), "jax": jax.__version__,
                         "backend": jax.default_backend(), "cpu": platform.processor(),
                         "cpus": os.cpu_count(), "load_average_start": os.getloadavg()},
-               "mujoco": None, "forward": [], "reverse": []}
+               "mujoco": None, "parts": None, "forward": [], "reverse": []}
     results["mujoco"] = measure_mujoco(2000 if args.quick else 20000)
     print("[mujoco]", results["mujoco"], flush=True)
+    _write(args.out, results)
+    results["parts"] = {"batch": 1024, "n_steps": 50, "dtype": "float64",
+                        **measure_parts(1024, 50)}
     _write(args.out, results)
     for controller in (BS, NN, DL):
         for dtype_name in ("float64", "float32"):
@@ -200,7 +303,7 @@ def main(argv=None):
                       flush=True)
     horizons = (100, 200) if args.quick else (200, 400)
     for checkpoint in (False, True):
-        for n_steps in horizons:
+        for n_steps in horizons[:1] if args.quick and not checkpoint else horizons:
             r = measure_reverse(8, n_steps, 10, checkpoint)
             results["reverse"].append(r)
             _write(args.out, results)
@@ -209,8 +312,26 @@ def main(argv=None):
                   f"{r['gradient_over_forward']:.2f}x forward, temp "
                   f"{mem.get('temp_bytes', float('nan')) / 2**20:.2f} MiB", flush=True)
     results["meta"]["load_average_end"] = os.getloadavg()
+    results["yardstick"] = _yardstick(results)
+    print("[yardstick]", results["yardstick"], flush=True)
     _write(args.out, results)
     return 0
+
+
+def _yardstick(results):
+    """The issue's "must": DL closed loop (float64, largest batch) against MuJoCo's C step."""
+    dl = [r for r in results["forward"] if r["controller"] == "DL" and r["dtype"] == "float64"]
+    mj = results["mujoco"] or {}
+    if not dl or "rollout_c_loop_us" not in mj:
+        return None
+    best = max(dl, key=lambda r: r["batch"])
+    out = {"dl_float64_batch": best["batch"], "dl_us_per_member_step": best["us_per_member_step"],
+           "mujoco_rollout_single_us": mj["rollout_c_loop_us"]}
+    out.update({f"mujoco_rollout_batched_{k}_us": v
+                for k, v in mj.get("rollout_batched_1024_us", {}).items()})
+    for key in [k for k in out if k.startswith("mujoco")]:
+        out["dl_over_" + key[:-3]] = out["dl_us_per_member_step"] / out[key]
+    return out
 
 
 if __name__ == "__main__":
