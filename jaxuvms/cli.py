@@ -58,9 +58,13 @@ def cmd_reproduce(args) -> int:
     from jaxuvms.report import write_joint_task_report
 
     config = JointTaskConfig(duration=args.duration, dt=args.dt,
-                             controllers=tuple(args.controllers))
+                             controllers=tuple(args.controllers), gains_file=args.gains)
     try:
         config.validate()
+        if args.gains:
+            from jaxuvms.gains import load_gains
+
+            load_gains(args.gains)  # refuse a bad file before the runs start
         if not args.no_tasks:
             from jaxuvms.tasks import TasksConfig
 
@@ -114,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     rep.add_argument("--controllers", nargs="+", choices=("BS", "NN", "DL"),
                      default=["BS", "NN", "DL"])
+    rep.add_argument("--gains", metavar="FILE",
+                     help="gains file (jaxuvms-gains/1, e.g. from jaxuvms tune): its controllers "
+                          "also run with these gains, under the default mismatch")
     rep.add_argument("--no-bench", action="store_true",
                      help="skip the simulated Chapter 5 AX-12A bench (written to OUT/bench)")
     rep.add_argument("--no-tasks", action="store_true",

@@ -66,6 +66,7 @@ def test_reproduce_writes_the_joint_task_report(tmp_path):
     (["--controllers", "PID"], "invalid choice"),
     (["--dt", "0.5"], "dt: must be in (0, 0.01]"),
     (["--tasks-duration", "0"], "must be > 0"),
+    (["--gains", "no/such/gains.json"], "gains_file: must be an existing file"),
     (["--dt", "0.005"], "dt: must be in (0, 0.002]"),  # the Chapter 4 tasks' bound
 ])
 def test_reproduce_rejects_bad_arguments(argv, message):
@@ -73,3 +74,13 @@ def test_reproduce_rejects_bad_arguments(argv, message):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert message in proc.stderr
+
+
+def test_reproduce_refuses_a_bad_gains_file_before_running(tmp_path):
+    bad = tmp_path / "gains.json"
+    bad.write_text('{"format": "jaxuvms-gains/1", "controllers": {"NN": {"k_p": [1.0]}}}')
+    proc = subprocess.run([sys.executable, "-m", "jaxuvms", "reproduce", "--gains", str(bad),
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "NN" in proc.stderr and "jaxuvms reproduce:" in proc.stderr
+    assert not (tmp_path / "out").exists()
