@@ -48,8 +48,10 @@ def _curves(results, path: Path) -> Path:
     for row, r in zip(axes, results):
         adam, ratio = r["adam"], r["cost"]["grad_cost_ratio"]
         ax = row[0]
-        if len(adam["loss"]):
-            ax.plot(adam_equivalents(len(adam["loss"]), ratio), adam["loss"], "o-", ms=3,
+        if len(adam["loss"]):  # the last iterate's loss costs one forward evaluation more
+            n = len(adam["loss"])
+            ax.plot(np.append(adam_equivalents(n, ratio), n * ratio + 1),
+                    np.append(adam["loss"], adam["final_loss"]), "o-", ms=3,
                     label=f"Adam (1 gradient = {ratio:.1f} equivalents)")
         cma = r["cmaes"]
         if cma is not None and len(cma["evaluations"]):
