@@ -112,15 +112,34 @@ def _torque(p: UVMSParams, zeta, xi, y, a):
     return list(total[0] + total[1]) + h_q
 
 
-@jax.jit
-def nominal_torque(p: UVMSParams, zeta, xi, y, a):
+@jax.custom_jvp
+def _nominal_torque(p: UVMSParams, zeta, xi, y, a):
     """``M(zeta) a + C(zeta, xi) y + D(zeta, xi) + G(zeta) + H_c(zeta, xi)`` (9,), (2.38).
 
     ``y = xi`` gives ``dynamics.inverse_dynamics(p, zeta, xi, a)``; the laws of Chapter 3 use
     it with their commanded acceleration ``a`` and ``y = xi`` (3.33) or ``xi + s_n`` (3.65).
+    Derivatives come from the Jacobian reference path, as the plant's (``recursive``): reverse
+    mode through the scalar form compiled 2x slower and ran 1.9x slower in a closed-loop
+    gradient (benchmarks/README.md).
     """
     e = rc.entries
     return jnp.stack(_torque(p, e(zeta), e(xi), e(y), e(a)), -1)
+
+
+def _reference_torque(p: UVMSParams, zeta, xi, y, a):
+    """The same torque on the Jacobian path (``dynamics``), for the derivatives."""
+    from jaxuvms.dynamics import dynamics as ref
+
+    return (ref.mass_matrix(p, zeta) @ a + ref.coriolis_matrix(p, zeta, xi) @ y
+            + ref.damping(p, zeta, xi) + ref.restoring(p, zeta) + ref.current_forces(p, zeta, xi))
+
+
+@_nominal_torque.defjvp
+def _nominal_torque_jvp(primals, tangents):
+    return _nominal_torque(*primals), jax.jvp(_reference_torque, primals, tangents)[1]
+
+
+nominal_torque = jax.jit(_nominal_torque)
 
 
 def velocity_transform_times(sin, cos, v):
