@@ -19,10 +19,10 @@ simulate: $(VENV)/.installed-plot
 	$(PY) -m jaxuvms simulate --out runs/simulate
 
 sweep: $(VENV)/.installed-plot,sweep
-	$(PY) -m jaxuvms sweep --out runs/sweep
+	$(PY) -m jaxuvms sweep --out runs/sweep --resume
 
 tune: $(VENV)/.installed-plot,tune
-	$(PY) -m jaxuvms tune --out runs/tune
+	$(PY) -m jaxuvms tune --out runs/tune --resume
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest
