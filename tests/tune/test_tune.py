@@ -6,7 +6,6 @@ by the module so the reverse-mode closed loop compiles once.
 
 from dataclasses import replace
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
