@@ -25,6 +25,7 @@ import numpy as np
 
 from jaxuvms.control import bench as laws
 from jaxuvms.dynamics import bench_arm
+from jaxuvms.report import pyplot
 
 # Table 5.2, hardware ISE of the joint errors (rad^2 s), joints 1-4.
 TABLE_5_2 = {
@@ -299,11 +300,8 @@ def write_bench_report(result: dict, out_dir) -> list[Path]:
 
 
 def _figures(result: dict, out: Path) -> list[Path]:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     t, ref, variants = result["time"], result["reference"], result["variants"]
     position_modes = [n for n in ("open", "pid", "pid_per_sample", "nn") if n in variants]

@@ -10,6 +10,19 @@ import numpy as np
 from jaxuvms.simulate import COORDINATES
 
 
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend, or None without matplotlib
+    (the ``plot`` extra): every report then still writes its JSON, Markdown and arrays."""
+    try:
+        import matplotlib
+    except ImportError:
+        return None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def write_passive_report(result: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -70,11 +83,8 @@ def _markdown(s: dict) -> str:
 
 
 def _figures(result: dict, out: Path) -> list[Path]:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     t, zeta = result["times"], result["zeta"]
     fig, axes = plt.subplots(3, 3, figsize=(12, 8), sharex=True)
@@ -232,11 +242,8 @@ def _joint_task_markdown(s: dict, figures: list[Path]) -> str:
 
 
 def _joint_task_figures(result: dict, out: Path) -> list[Path]:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     runs = [r for r in result["runs"] if r["mismatch"] == "default"
             and r["label"] in ("BS", "NN", "DL")]

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxuvms.simulate import COORDINATES
+from jaxuvms.report import pyplot
 from jaxuvms.uncertainty import factor_values
 
 QUANTILES = (50, 90, 95, 99)
@@ -284,11 +285,8 @@ def _markdown(s: dict, figures: list) -> str:
 
 
 def _figures(result: dict, out: Path) -> list[Path]:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     names = list(result["config"].controllers)
     data = {}

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxuvms.control.references import FORCE_TASK_PLANE_Z
+from jaxuvms.report import pyplot
 from jaxuvms.tasks import HEADLINE, find_run, summary
 
 _LABELS = {"TS": "adopted tau_0 = H - k_xi M xi", "TS_PRINTED": "printed tau_0 = -k_xi M xi (4.12)",
@@ -245,11 +246,8 @@ def _markdown(s, figures):
 
 
 def _figures(result: dict, out: Path) -> list[Path]:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     written = []
     runs = result["runs"]
