@@ -3,10 +3,13 @@
 File format ``jaxuvms-gains/1``::
 
     {"format": "jaxuvms-gains/1",
-     "controllers": {"NN": {"k_p": [...], "k_d": [...], ...}, "DL": {...}},
+     "controllers": {"NN": {"k_p": [...], "k_d": [...], ...}, "DL": {...},
+                     "FC": {"motion.k_p": [...], ..., "k_fp": ...}},
      "meta": {...}}
 
-Every field of the controller's parameter dataclass is stored as (nested) lists of floats.
+Every field of the controller's parameter dataclass is stored as (nested) lists of floats; a
+nested parameter dataclass (``FC``'s task-space ``motion`` gains) by dotted names.
+Controllers: every entry of ``control.ALL_CONTROLLERS`` (Chapters 3 and 4).
 ``load_gains`` rebuilds each controller's parameters from its ``default_params(dtype)``, so the
 dataclass, shapes and dtype are the controller's own; a file that names an unknown controller or
 field, misses a field, has a wrong shape, a non-finite value, or a non-positive gain is refused
@@ -25,14 +28,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import CONTROLLERS
+from jaxuvms.control import ALL_CONTROLLERS as CONTROLLERS
+from jaxuvms.control.interface import flat_fields as _fields
+from jaxuvms.control.interface import with_fields
 
 FORMAT = "jaxuvms-gains/1"
-FREE_SIGN_FIELDS = frozenset({"w0", "phi0", "rbf_centres", "fuzzy_centres"})
-
-
-def _fields(params) -> dict:
-    return {name: getattr(params, name) for name in params.__dataclass_fields__}
+# fields whose sign is free (last component of the dotted name): initial weights, centres, and
+# the force task's desired force and plane normal
+FREE_SIGN_FIELDS = frozenset({"w0", "phi0", "rbf_centres", "fuzzy_centres", "f_d", "normal"})
 
 
 def _check_controller(name):
@@ -61,7 +64,10 @@ def _check_values(controller: str, fields: dict, reference: dict) -> None:
                              f"{np.shape(ref)}")
         if not np.all(np.isfinite(value)):
             raise ValueError(f"controllers.{controller}.{field}: non-finite value(s)")
-        if field not in FREE_SIGN_FIELDS and not np.all(value > 0):
+        if field.rpartition(".")[2] == "normal" and abs(np.linalg.norm(value) - 1) > 1e-9:
+            raise ValueError(f"controllers.{controller}.{field}: must be a unit vector, got "
+                             f"norm {np.linalg.norm(value):g}")
+        if field.rpartition(".")[2] not in FREE_SIGN_FIELDS and not np.all(value > 0):
             raise ValueError(f"controllers.{controller}.{field}: gains must be > 0, got "
                              f"min {value.min():g}")
 
@@ -114,7 +120,7 @@ def load_gains(path, dtype=None) -> dict:
         defaults = CONTROLLERS[name].default_params(dtype)
         reference = _fields(defaults)
         _check_values(name, fields, reference)
-        out[name] = defaults.replace(**{
+        out[name] = with_fields(defaults, {
             k: jnp.asarray(np.asarray(fields[k], np.float64), reference[k].dtype)
             for k in reference})
     return out

@@ -58,6 +58,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxuvms.control import CONTROLLERS, closed_loop, joint_task, nominal_model, scenario_plant
+from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT
 from jaxuvms.uncertainty import MAX_INDEX, UncertaintySpec, default_spec, sample_ensemble
@@ -124,8 +125,8 @@ class SweepConfig:
 def gains_digest(params) -> str:
     """SHA-256 of a controller's parameters (every field as float64, in field order)."""
     h = hashlib.sha256()
-    for name in params.__dataclass_fields__:
-        value = np.ascontiguousarray(np.asarray(getattr(params, name), np.float64))
+    for name, value in flat_fields(params).items():
+        value = np.ascontiguousarray(np.asarray(value, np.float64))
         h.update(name.encode())
         h.update(str(value.shape).encode())
         h.update(value.tobytes())

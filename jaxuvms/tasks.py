@@ -33,6 +33,7 @@ from jaxuvms.control import closed_loop, nominal_model, scenario_plant
 from jaxuvms.control.force import FC
 from jaxuvms.control.references import (
     FORCE_TASK_APPROACH,
+    FORCE_TASK_FORCE,
     FORCE_TASK_INITIAL_Q,
     FORCE_TASK_PLANE_Z,
     TRIANGLE_TASK_INITIAL_Q,
@@ -186,7 +187,7 @@ def excursions(run):
     return np.abs(z - z[0]).max(axis=0), np.abs(run["xi"]).max(axis=0)
 
 
-def force_stats(run, f_d=200.0, band=FORCE_BAND):
+def force_stats(run, f_d=FORCE_TASK_FORCE, band=FORCE_BAND):
     """Contact time, peak, settling (last entry into the band for good), loss of contact."""
     t, f = run["t"], run["f_contact"][:, 2]
     touching = f > 0.0

@@ -402,12 +402,13 @@ def _apply(base: np.ndarray, f: Factor, draw: np.ndarray) -> np.ndarray:
 
 
 def sample_ensemble(spec: UncertaintySpec, indices, dtype=jnp.float64,
-                    base: UVMSParams | None = None) -> Ensemble:
+                    base: UVMSParams | None = None, zeta0=None) -> Ensemble:
     """Sampled plants and initial states for members ``indices``.
 
     ``base`` defaults to ``scenario_plant("default")`` (Tables 3.1-3.2 with the 0.2 m/s current
-    along inertial x); the initial state is ``joint_task_initial_zeta()`` at rest, plus the
-    ``zeta0``/``xi0`` offsets. Computed in float64 on the host, validated (``validate``: masses
+    along inertial x); the initial state is ``zeta0`` (default ``joint_task_initial_zeta()``;
+    a task's ``initial_zeta()``, ``jaxuvms.scenarios``) at rest, plus the ``zeta0``/``xi0``
+    offsets. Computed in float64 on the host, validated (``validate``: masses
     and volumes > 0, inertias SPD, ...), then cast to ``dtype``.
     """
     dtype = jnp.dtype(dtype)
@@ -422,8 +423,8 @@ def sample_ensemble(spec: UncertaintySpec, indices, dtype=jnp.float64,
     n = indices.size
     host = {k: np.broadcast_to(np.asarray(getattr(base, k), np.float64),
                                (n,) + FIELD_SHAPES[k]).copy() for k in FIELD_SHAPES}
-    zeta0 = np.broadcast_to(np.asarray(joint_task_initial_zeta(np.float64), np.float64),
-                            (n, 9)).copy()
+    zeta0 = joint_task_initial_zeta(np.float64) if zeta0 is None else zeta0
+    zeta0 = np.broadcast_to(np.asarray(zeta0, np.float64), (n, 9)).copy()
     xi0 = np.zeros((n, 9))
     states = {"zeta0": zeta0, "xi0": xi0}
     speed = np.hypot(host["current"][:, 0], host["current"][:, 1])

@@ -37,8 +37,10 @@ from jaxuvms.control.task_space import TS, TS_JT, TS_PRINTED, end_effector_outpu
 
 CONTROLLERS = {c.name: c for c in (BS, NN, DL, DL_SMOOTH)}
 TASK_CONTROLLERS = {c.name: c for c in (TS, TS_PRINTED, TS_JT, FC)}  # Chapter 4
+ALL_CONTROLLERS = {**CONTROLLERS, **TASK_CONTROLLERS}
 
 __all__ = [
+    "ALL_CONTROLLERS",
     "BS",
     "CONTROLLERS",
     "ClosedLoop",

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 from jaxuvms.control import task_space
 from jaxuvms.control.interface import Controller
 from jaxuvms.control.rbf import rbf_features, rbf_output
+from jaxuvms.control.references import FORCE_TASK_FORCE
 from jaxuvms.dynamics.contact import FORCE_TASK_NORMAL, FORCE_TASK_STIFFNESS
 
 
@@ -65,7 +66,7 @@ def default_params(dtype=None) -> ForceParams:
     """The dissertation's values (Sec. 4.3.3): K_fp = 0.01, K_fv = K_fi = 0.005, f_d = 200 N."""
     f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
     return ForceParams(motion=task_space.default_params(dtype), k_fp=f(0.01), k_fv=f(0.005),
-                       k_fi=f(0.005), f_d=f([0.0, 0.0, 200.0]), normal=f(FORCE_TASK_NORMAL),
+                       k_fi=f(0.005), f_d=f([0.0, 0.0, FORCE_TASK_FORCE]), normal=f(FORCE_TASK_NORMAL),
                        stiffness=f(FORCE_TASK_STIFFNESS))
 
 

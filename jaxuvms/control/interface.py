@@ -48,6 +48,34 @@ def velocity_transform_rate_times(zeta, zeta_dot, v):
     return jnp.stack(fast.velocity_transform_rate_times(sin, cos, e(zeta_dot), e(v)), -1)
 
 
+def flat_fields(params, prefix: str = "") -> dict:
+    """``{dotted name: leaf}`` of a parameter dataclass, nested dataclasses flattened in field
+    order (``FC``'s ``motion.k_p``, ...)."""
+    out = {}
+    for name in params.__dataclass_fields__:
+        value = getattr(params, name)
+        if hasattr(value, "__dataclass_fields__"):
+            out.update(flat_fields(value, f"{prefix}{name}."))
+        else:
+            out[f"{prefix}{name}"] = value
+    return out
+
+
+def with_fields(params, values: dict):
+    """``params`` with the fields named in ``values`` (dotted names, as ``flat_fields``)
+    replaced."""
+    top, nested = {}, {}
+    for name, value in values.items():
+        head, _, rest = name.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[name] = value
+    for head, sub in nested.items():
+        top[head] = with_fields(getattr(params, head), sub)
+    return params.replace(**top)
+
+
 def all_finite(tree):
     """True when every leaf of ``tree`` is finite."""
     leaves = jax.tree_util.tree_leaves(tree)

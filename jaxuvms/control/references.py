@@ -104,6 +104,7 @@ FORCE_TASK_INITIAL_Q = (0.0, 2.0 * math.pi / 3.0, -math.pi / 6.0)  # rad, (4.40)
 FORCE_TASK_START = (0.0, EE_REACH_Y, -0.5)  # end-effector at (4.40)
 FORCE_TASK_PLANE_Z = -0.8  # m (Sec. 4.3.3)
 FORCE_TASK_APPROACH = 10.0  # s, "moves towards the plane in 10 sec" (Sec. 4.3.3)
+FORCE_TASK_FORCE = 200.0  # N, the desired normal force (Sec. 4.3.3)
 # The approach aims 1 mm behind the plane, so that contact is reached (and detected) while the
 # reference still moves (near 9.3 s at 4 mm/s) instead of being approached asymptotically.
 FORCE_TASK_APPROACH_DEPTH = 1e-3  # m

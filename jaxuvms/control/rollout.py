@@ -27,6 +27,10 @@ Task space and contact (Chapter 4), both optional and static:
      ``step(..., f_ee=...)``. Its value is the force sensor's measurement: a controller whose
      ``update`` takes a keyword ``f_contact`` receives it (others, e.g. BS/NN/DL, feel it only
      as a disturbance), and ``ClosedLoop.f_contact`` holds its samples.
+  ``error(k, dt, ref, y, f_ee) -> e``: what the metrics accumulate (default ``ref.pos - y``),
+     e.g. the force task's tangential position and normal force errors
+     (``jaxuvms.scenarios.force_task_error``); ``f_ee`` is ``None`` without ``contact``. The
+     metrics then have the size of ``e``; the sampled ``zeta_d`` stays ``ref.pos``.
 """
 
 from __future__ import annotations
@@ -103,18 +107,18 @@ def _select(keep_new, new, old):
 @functools.partial(
     jax.jit,
     static_argnames=("controller", "n_steps", "reference", "decimation", "checkpoint", "method",
-                     "output", "contact"),
+                     "output", "contact", "error"),
 )
 def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant: UVMSParams,
                 state0: State, n_steps: int, dt=DEFAULT_DT, reference=joint_task,
                 decimation: int = 1, checkpoint: bool = False, max_abs=DEFAULT_MAX_ABS,
                 method: str = "rk4", output=None, contact=None,
-                contact_params=None) -> ClosedLoop:
+                contact_params=None, error=None) -> ClosedLoop:
     """Simulate ``n_steps`` steps of the closed loop; see the module docstring.
 
     ``controller`` (a ``Controller``), ``reference`` (``reference(k, dt) -> Reference``),
-    ``n_steps``, ``decimation``, ``checkpoint``, ``method``, ``output`` and ``contact`` are
-    static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
+    ``n_steps``, ``decimation``, ``checkpoint``, ``method``, ``output``, ``contact`` and
+    ``error`` are static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
     ``contact_params``; vmap it over any of them.
     """
     if n_steps % decimation:
@@ -135,7 +139,8 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
                                       **sensed)
         new = step(plant, state, tau, dt, f_ee=f_ee, method=method)
         valid = alive & state_is_valid(new, max_abs) & all_finite((tau, cnew))
-        acc = _accumulate(acc, ref.pos - y, tau, dt, valid)
+        e = ref.pos - y if error is None else error(k, dt, ref, y, f_ee)
+        acc = _accumulate(acc, e, tau, dt, valid)
         carry = (_select(valid, new, state), _select(valid, cnew, cstate), acc, valid)
         return carry, (state.zeta, state.xi, ref.pos, tau,
                        None if output is None else y, f_ee)
@@ -155,7 +160,15 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
     if checkpoint:
         block = jax.checkpoint(block)
 
-    shape = jax.eval_shape(reference, 0, dt).pos.shape  # shape only, no ops traced
+    if error is None:
+        shape = jax.eval_shape(reference, 0, dt).pos.shape  # shape only, no ops traced
+    else:
+        def first_error():
+            y0 = state0.zeta if output is None else output(plant, state0.zeta, state0.xi)
+            f0 = None if contact is None else contact(contact_params, plant, state0.zeta,
+                                                      state0.xi)
+            return error(0, dt, reference(0, dt), y0, f0)
+        shape = jax.eval_shape(first_error).shape
     e0 = zeros if shape == zeros.shape else jnp.zeros(shape, dtype)
     acc0 = _Accumulator(e0, e0, e0, zeros, jnp.zeros((), jnp.int32))
     carry0 = (state0, controller.init(ctrl_params), acc0, jnp.asarray(True))
