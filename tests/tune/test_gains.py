@@ -6,18 +6,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuvms.control import CONTROLLERS
+from jaxuvms.control import ALL_CONTROLLERS as CONTROLLERS
+from jaxuvms.control.interface import flat_fields, with_fields
 from jaxuvms.gains import FORMAT, load_gains, load_meta, save_gains
 
 
 def _perturbed(name, dtype):
-    """Defaults scaled by distinct factors, so a field swap or a lost value shows."""
+    """Defaults scaled by distinct factors, so a field swap or a lost value shows (the plane
+    normal, a unit vector, is reversed instead)."""
     params = CONTROLLERS[name].default_params(dtype)
     out = {}
-    for i, field in enumerate(params.__dataclass_fields__):
-        value = getattr(params, field)
-        out[field] = value * (1.0 + 0.1 * (i + 1)) + (0.5 if field == "w0" else 0.0)
-    return params.replace(**out)
+    for i, (field, value) in enumerate(flat_fields(params).items()):
+        out[field] = -value if field == "normal" else \
+            value * (1.0 + 0.1 * (i + 1)) + (0.5 if field.endswith("w0") else 0.0)
+    return with_fields(params, out)
+
+
+def test_every_controller_has_flat_fields():
+    fc = flat_fields(CONTROLLERS["FC"].default_params())
+    assert "motion.k_p" in fc and "k_fp" in fc and "motion" not in fc
+    assert set(CONTROLLERS) >= {"BS", "NN", "DL", "DL_SMOOTH", "TS", "TS_PRINTED", "TS_JT", "FC"}
 
 
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
@@ -29,8 +37,10 @@ def test_round_trip_every_controller(tmp_path, dtype):
     for name, params in saved.items():
         got = loaded[name]
         assert type(got) is type(params)
-        for field in params.__dataclass_fields__:
-            a, b = getattr(got, field), getattr(params, field)
+        assert type(getattr(got, "motion", None)) is type(getattr(params, "motion", None))
+        got_fields = flat_fields(got)
+        for field, b in flat_fields(params).items():
+            a = got_fields[field]
             assert a.dtype == jnp.dtype(dtype) and a.shape == b.shape
             tol = 0 if dtype == jnp.float64 else 1e-6
             np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b), rtol=tol)
@@ -90,3 +100,19 @@ def test_save_refuses_bad_gains(tmp_path):
         save_gains(tmp_path / "g.json", {"XX": params})
     with pytest.raises(ValueError, match="NN.q: non-finite"):
         save_gains(tmp_path / "g.json", {"NN": params.replace(q=jnp.asarray(jnp.inf))})
+
+
+def test_nested_force_gains_checked_by_dotted_name(tmp_path):
+    path = save_gains(tmp_path / "g.json", {"FC": CONTROLLERS["FC"].default_params()})
+    doc = json.loads(path.read_text())
+    assert "motion.k_p" in doc["controllers"]["FC"]
+    doc["controllers"]["FC"]["motion.k_v"] = [-1.0, 5.0, 5.0]
+    with pytest.raises(ValueError, match=r"FC.motion.k_v: gains must be > 0"):
+        load_gains(_write(tmp_path, doc))
+    doc = json.loads(path.read_text())
+    doc["controllers"]["FC"]["normal"] = [0.0, 0.0, 2.0]
+    with pytest.raises(ValueError, match="FC.normal: must be a unit vector"):
+        load_gains(_write(tmp_path, doc))
+    doc = json.loads(path.read_text())
+    doc["controllers"]["FC"]["f_d"] = [0.0, 0.0, -50.0]  # sign free: a pull is a valid request
+    assert float(load_gains(_write(tmp_path, doc))["FC"].f_d[2]) == -50.0
