@@ -10,7 +10,8 @@ What it measures (see benchmarks/hardware_loop.md for the numbers and how to rea
      the bus code runs between steps and evicts the caches); back to back in float32; and
      ``jax.jit(law.step)`` called on the parameter/state pytrees for comparison; median and
      p99 in us. Beside them XLA's flop count, kernel count and library (custom) calls of the
-     compiled law.
+     compiled law. Before and after, the same-run yardstick: a NumPy function (no JAX) of
+     about the step's median, and an empty timing pair, timed the same way.
   2. Transactions per cycle on the virtual bus, counted from the bus's packet counter: this
      loop (4 READ + 1 SYNC_WRITE) against Appendix A's loop (per servo: READ position, READ
      speed, WRITE torque limit, WRITE goal, each waiting for its status at Status Return
@@ -122,6 +123,30 @@ def step_timing(mode: str, n: int) -> dict:
             times.append(time.perf_counter() - tic)
         out[label] = _stats(times[n // 10:])  # drop the first 10 %
     out["compiled"] = _compiled_profile(mode, c.params, c.dtype)
+    return out
+
+
+def python_yardstick(n: int) -> dict:
+    """What any Python call of this size gives on this machine, timed like ``step_timing``'s
+    back-to-back calls: a NumPy function of about the compensator step's median (twelve 4x4
+    matrix-vector products and tanh, no JAX), and an empty timing pair (the clock's own
+    jitter). The step's p99 is only as good as this p99 allows."""
+    rng = np.random.default_rng(1)
+    a, v = 0.5 * rng.random((4, 4)), rng.random(4)
+
+    def numpy_step(x):
+        for _ in range(12):
+            x = np.tanh(a @ x)
+        return x
+
+    out = {}
+    for label, fn in (("numpy_function", lambda: numpy_step(v)), ("empty", lambda: None)):
+        times = []
+        for _ in range(n):
+            tic = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - tic)
+        out[label] = _stats(times[n // 10:])
     return out
 
 
@@ -245,6 +270,7 @@ def main(argv=None) -> int:
 
     print("1. jitted compensator step from Python (us)")
     result["step"] = {}
+    result["yardstick_before"] = python_yardstick(n_steps)
     for mode in MODES:
         result["step"][mode] = step_timing(mode, n_steps)
         s = result["step"][mode]
@@ -252,6 +278,12 @@ def main(argv=None) -> int:
             f"{label}: median {s[label]['median_us']:6.1f} p99 {s[label]['p99_us']:6.1f}"
             for label in ("back_to_back", "python_work_between", "float32_back_to_back",
                           "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
+    result["yardstick_after"] = python_yardstick(n_steps)
+    for key in ("yardstick_before", "yardstick_after"):
+        y = result[key]
+        print(f"  {key}: NumPy function (no JAX) median {y['numpy_function']['median_us']:.1f} "
+              f"p99 {y['numpy_function']['p99_us']:.1f}; empty timing pair p99 "
+              f"{y['empty']['p99_us']:.2f}")
 
     print("2-4. loops on the virtual bus (virtual-clock cycle times; host time per cycle)")
     result["virtual_bus"] = []
