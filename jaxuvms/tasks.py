@@ -16,6 +16,10 @@ stability analysis assumes an exact ``M``, ``H``; the headline runs are therefor
 the ``default`` mismatch of the joint task (``control.mismatch``: nominal model's added mass and
 damping low, masses high, an unknown 0.2 m/s current), reported beside it.
 
+Both tasks run through the registry ``jaxuvms.scenarios.TASKS`` (the same runs the sweeps and
+tuning use); the force task's metrics are its four error entries (end-effector x, y, z during
+the approach, normal force error ``200 N - f_n`` after it, ``scenarios.force_task_error``).
+
 The criteria of issue 4 are fixed here, before any run, and evaluated on the sampled
 trajectories (``assess``); nothing is tuned to make them hold.
 """
@@ -29,21 +33,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import closed_loop, nominal_model, scenario_plant
+from jaxuvms.control import nominal_model, scenario_plant
 from jaxuvms.control.force import FC
-from jaxuvms.control.references import (
-    FORCE_TASK_APPROACH,
-    FORCE_TASK_FORCE,
-    FORCE_TASK_INITIAL_Q,
-    FORCE_TASK_PLANE_Z,
-    TRIANGLE_TASK_INITIAL_Q,
-    force_task_approach,
-    task_initial_zeta,
-    triangle_task,
-)
-from jaxuvms.control.task_space import TS, TS_JT, TS_PRINTED, end_effector_output
+from jaxuvms.control.references import FORCE_TASK_APPROACH, FORCE_TASK_FORCE, FORCE_TASK_PLANE_Z
+from jaxuvms.control.task_space import TS, TS_JT, TS_PRINTED
 from jaxuvms.dynamics import DEFAULT_DT, State
-from jaxuvms.dynamics.contact import end_effector_contact_force, plane_contact
+from jaxuvms.scenarios import TASKS
 from jaxuvms.simulate import SampledRun
 
 TRIANGLE_CONTROLLERS = {"TS": TS, "TS_PRINTED": TS_PRINTED, "TS_JT": TS_JT}
@@ -123,15 +118,15 @@ def _host_runs(res, task, label, mismatches, wall, dt):
 def run_triangle_task(config: TasksConfig, dtype=jnp.float64) -> list:
     """Every mapping on the triangle task, each vmapped over ``config.mismatches``."""
     dt = jnp.asarray(config.dt, dtype)
-    state0 = State(task_initial_zeta(TRIANGLE_TASK_INITIAL_Q, dtype), jnp.zeros(9, dtype))
+    state0 = State(TASKS["triangle"].initial_zeta(dtype), jnp.zeros(9, dtype))
     plants, nominals = _models(config.mismatches, dtype)
     runs = []
     for label, controller in TRIANGLE_CONTROLLERS.items():
         params = controller.default_params(dtype)
         start = time.perf_counter()
-        res = jax.vmap(lambda n, p: closed_loop(
-            controller, params, n, p, state0, config.n_steps, dt, triangle_task,
-            decimation=config.decimation, output=end_effector_output))(nominals, plants)
+        res = jax.vmap(lambda n, p: TASKS["triangle"].run(
+            controller, params, n, p, state0, config.n_steps, dt,
+            decimation=config.decimation))(nominals, plants)
         runs += _host_runs(res, "triangle", label, config.mismatches,
                            time.perf_counter() - start, config.dt)
     return runs
@@ -140,15 +135,13 @@ def run_triangle_task(config: TasksConfig, dtype=jnp.float64) -> list:
 def run_force_task(config: TasksConfig, dtype=jnp.float64) -> list:
     """The hybrid force law on the compliant plane, vmapped over ``config.mismatches``."""
     dt = jnp.asarray(config.dt, dtype)
-    state0 = State(task_initial_zeta(FORCE_TASK_INITIAL_Q, dtype), jnp.zeros(9, dtype))
+    state0 = State(TASKS["force"].initial_zeta(dtype), jnp.zeros(9, dtype))
     plants, nominals = _models(config.mismatches, dtype)
-    plane = plane_contact(dtype=dtype)
     params = FC.default_params(dtype)
     start = time.perf_counter()
-    res = jax.vmap(lambda n, p: closed_loop(
-        FC, params, n, p, state0, config.n_steps, dt, force_task_approach,
-        decimation=config.decimation, output=end_effector_output,
-        contact=end_effector_contact_force, contact_params=plane))(nominals, plants)
+    res = jax.vmap(lambda n, p: TASKS["force"].run(
+        FC, params, n, p, state0, config.n_steps, dt,
+        decimation=config.decimation))(nominals, plants)
     return _host_runs(res, "force", "FC", config.mismatches, time.perf_counter() - start,
                       config.dt)
 
@@ -334,7 +327,7 @@ def summary(result: dict) -> dict:
             "task": r["task"], "label": r["label"], "mismatch": r["mismatch"],
             "diverged": r["diverged"], "diverged_at_s": r["diverged_at_s"] if r["diverged"]
             else None,
-            "metrics": {k: dict(zip("xyz", np.asarray(r[k]).tolist()))
+            "metrics": {k: dict(zip(TASKS[r["task"]].coordinates, np.asarray(r[k]).tolist()))
                         for k in ("ise", "iae", "max_abs_error")},
             "rms_effort": np.asarray(r["rms_effort"]).tolist(),
             "ee_error_after_1s": ee_error_stats(r),
