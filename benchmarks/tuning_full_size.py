@@ -24,7 +24,6 @@ The JSON is rewritten after each stage, so an interrupted run keeps what it meas
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -33,23 +32,17 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
+# the reduced-size benchmark beside this file: it puts the repository on sys.path and enables
+# float64 before anything imports jaxuvms
+from tuning import HERE, MIB, TARGET_BYTES, _write  # noqa: E402
 
 import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 from jaxuvms import tune  # noqa: E402
 from jaxuvms.control import CONTROLLERS, closed_loop, joint_task, nominal_model  # noqa: E402
 from jaxuvms.control import scenario_plant  # noqa: E402
 from jaxuvms.uncertainty import default_spec, sample_ensemble  # noqa: E402
-
-MIB = 2**20
-TARGET_BYTES = 2 * 2**30
 
 
 def rss_bytes() -> int:
@@ -81,13 +74,6 @@ class PeakRSS:
         self._stop.set()
         self._thread.join()
         self.peak = max(self.peak, rss_bytes())
-
-
-def _write(path, results):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, path)
 
 
 def main(argv=None):
