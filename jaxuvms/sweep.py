@@ -1,14 +1,19 @@
-"""Monte Carlo robustness sweeps: the joint task under a sampled plant, per controller (issue 5).
+"""Monte Carlo robustness sweeps: a task under a sampled plant, per controller (issue 5).
 
-Every member ``i`` of a sweep is one closed loop (``jaxuvms.control.closed_loop``) of the joint
-task of Sec. 3.4.2 ((3.85), vehicle holding the zero pose) on the plant ``sample_ensemble`` draws
-for index ``i`` from an ``UncertaintySpec``, started from the sampled initial state. The
-controller keeps its fixed nominal model ``nominal_model(scenario_plant("default"), "default")``:
-it does not know the sampled truth. Only the in-loop metrics are kept (ISE, IAE, max |e|, RMS
-effort per coordinate, divergence flag and step), so memory per member is constant in the
-horizon.
+A sweep runs one task of ``jaxuvms.scenarios.TASKS`` (``SweepConfig.task``): the joint task of
+Sec. 3.4.2 ((3.85), vehicle holding the zero pose; BS, NN, DL), the end-effector triangle of
+Sec. 4.2.4 (TS, TS_PRINTED, TS_JT) or the force task on the compliant plane of Sec. 4.3.3 (FC).
+Every member ``i`` is one closed loop of that task (``Task.run``, i.e. ``control.closed_loop``
+with the task's reference, output, contact and error) on the plant ``sample_ensemble`` draws for
+index ``i`` from an ``UncertaintySpec``, started from the task's ``initial_zeta`` plus the sampled
+initial-state offsets. The controller keeps one fixed nominal model, ``nominal_model(
+scenario_plant(nominal), nominal)`` with ``SweepConfig.nominal`` ``"default"`` (the joint task's
+mismatch, SPEC section 7) or ``"matched"`` (Tables 3.1-3.2 without current, the model Chapter 4
+assumes): it does not know the sampled truth. Only the in-loop metrics are kept (ISE, IAE,
+max |e|, per entry of the task's error; RMS effort per input; divergence flag and step), so
+memory per member is constant in the horizon.
 
-Engine. Members run in chunks of ``chunk``; each chunk is one jitted ``vmap`` of the closed
+Engine. Members run in chunks of ``chunk``; each chunk is one ``vmap`` of the (jitted) closed
 loop, its member axis sharded over all local devices (``jax.sharding.Mesh`` with one axis,
 ``NamedSharding(mesh, P("members"))``; gains and nominal model replicated). The last chunk is
 padded (copies of its last member, dropped afterwards), so every chunk has one shape and one
@@ -17,11 +22,12 @@ results do not depend on the chunk size or device count (tested to 1e-9 in float
 
 Chunk files. With an output folder, each finished chunk is written to
 ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) beside
-``manifest.json`` (spec, seed, members, horizon, dt, dtype, chunk, controllers, SHA-256 of each
-controller's gains). ``resume=True`` loads the chunks already there and runs the rest, so an
-interrupted sweep ends with the same numbers as an uninterrupted one; a folder whose manifest
-differs is refused with a ``ValueError`` naming the differing entries, and a folder that holds
-a sweep is never overwritten without ``resume``.
+``manifest.json`` (task and its scenario text, nominal model, spec, seed, members, horizon, dt,
+dtype, chunk, controllers, SHA-256 of each controller's gains). ``resume=True`` loads the
+chunks already there and runs the rest, so an interrupted sweep ends with the same numbers as an
+uninterrupted one; a folder whose manifest differs (another task included) is refused with a
+``ValueError`` naming the differing entries, and a folder that holds a sweep is never
+overwritten without ``resume``.
 
 Several hosts (``jax.distributed``). Members are independent, so no collective is needed
 until the report: start the same command on every host with a shared output folder, after
@@ -57,35 +63,44 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import CONTROLLERS, closed_loop, joint_task, nominal_model, scenario_plant
+from jaxuvms.control import ALL_CONTROLLERS, MISMATCHES, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT
+from jaxuvms.scenarios import TASKS, get_task
 from jaxuvms.uncertainty import MAX_INDEX, UncertaintySpec, default_spec, sample_ensemble
 
 FORMAT = "jaxuvms-sweep/1"
-DEFAULT_CONTROLLERS = ("BS", "NN", "DL")
 MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step")
 METHODS = ("rk4", "euler")
 
 
 @dataclass(frozen=True)
 class SweepConfig:
-    """What one sweep runs; ``validate`` names the bad field and its allowed range."""
+    """What one sweep runs; ``validate`` names the bad field and its allowed range and returns
+    the config with ``controllers`` and ``duration`` filled in from the task."""
 
-    controllers: tuple = DEFAULT_CONTROLLERS
+    controllers: tuple | None = None  # None: the task's default_controllers
     members: int = 64
     first_index: int = 0  # members are indices first_index .. first_index + members - 1
-    duration: float = 10.0  # s of the joint task
-    dt: float = DEFAULT_DT  # s; BS and DL need <= 1 ms (SPEC section 5)
+    duration: float | None = None  # s; None: the task's (joint 10 s, triangle 30 s, force 20 s)
+    dt: float = DEFAULT_DT  # s; <= the task's max_dt (joint 1 ms: BS and DL, SPEC section 5)
     chunk: int = 64  # members per compiled batch (rounded up to a multiple of the devices)
     dtype: str = "float64"
     method: str = "rk4"
     max_abs: float = DEFAULT_MAX_ABS  # divergence bound on |zeta|, |xi| entries
+    task: str = "joint"  # a key of jaxuvms.scenarios.TASKS
+    nominal: str = "default"  # the controllers' nominal model: nominal_model(scenario_plant(n), n)
+
+    @property
+    def scenario(self):
+        """The ``jaxuvms.scenarios.Task`` this sweep runs."""
+        return get_task(self.task)
 
     @property
     def n_steps(self) -> int:
-        return max(1, int(round(self.duration / self.dt)))
+        duration = self.scenario.duration if self.duration is None else self.duration
+        return max(1, int(round(duration / self.dt)))
 
     @property
     def n_chunks(self) -> int:
@@ -99,27 +114,32 @@ class SweepConfig:
         def is_int(v):
             return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
-        names = tuple(CONTROLLERS)
-        require("controllers", bool(self.controllers) and all(c in names for c in
-                                                               self.controllers)
-                and len(set(self.controllers)) == len(self.controllers),
-                f"a non-empty list of distinct names from {names}")
+        require("task", isinstance(self.task, str) and self.task in TASKS,
+                f"one of {tuple(TASKS)}")
+        task = self.scenario
+        require("controllers", self.controllers is None or isinstance(self.controllers,
+                                                                      (tuple, list)),
+                f"None (the task's defaults) or a list of names from {task.controllers}")
+        controllers = task.default_controllers if self.controllers is None else \
+            task.check_controllers(self.controllers)
+        duration = task.duration if self.duration is None else self.duration
+        require("nominal", self.nominal in MISMATCHES, f"one of {MISMATCHES}")
         require("members", is_int(self.members) and 1 <= self.members <= MAX_INDEX,
                 "an integer in [1, 2^30]")
         require("first_index", is_int(self.first_index) and 0 <= self.first_index
                 and self.first_index + (self.members if is_int(self.members) else 0)
                 <= MAX_INDEX, "an integer >= 0 with first_index + members <= 2^30")
-        require("duration", isinstance(self.duration, (int, float)) and
-                math.isfinite(self.duration) and self.duration > 0, "> 0 s and finite")
-        require("dt", isinstance(self.dt, (int, float)) and 0 < self.dt <= 0.01,
-                "in (0, 0.01] s")
+        require("duration", isinstance(duration, (int, float)) and math.isfinite(duration)
+                and duration > 0, "> 0 s and finite")
+        require("dt", isinstance(self.dt, (int, float)) and 0 < self.dt <= task.max_dt,
+                f"in (0, {task.max_dt:g}] s (the {task.name} task's max_dt)")
         require("chunk", is_int(self.chunk) and 1 <= self.chunk <= 1 << 20,
                 "an integer in [1, 2^20]")
         require("dtype", self.dtype in ("float32", "float64"), "'float32' or 'float64'")
         require("method", self.method in METHODS, f"one of {METHODS}")
         require("max_abs", isinstance(self.max_abs, (int, float)) and self.max_abs > 0,
                 "> 0")
-        return self
+        return dataclasses.replace(self, controllers=controllers, duration=duration)
 
 
 def gains_digest(params) -> str:
@@ -135,13 +155,20 @@ def gains_digest(params) -> str:
 
 def _controller_params(config: SweepConfig, gains: dict | None) -> dict:
     gains = gains or {}
-    unknown = sorted(set(gains) - set(CONTROLLERS))
+    unknown = sorted(set(gains) - set(ALL_CONTROLLERS))
     if unknown:
-        raise ValueError(f"gains: unknown controllers {unknown}; allowed {sorted(CONTROLLERS)}")
+        raise ValueError(f"gains: unknown controllers {unknown}; allowed "
+                         f"{sorted(ALL_CONTROLLERS)}")
     dtype = jnp.dtype(config.dtype)
     cast = functools.partial(jax.tree_util.tree_map, lambda x: jnp.asarray(x, dtype))
-    return {name: cast(gains[name]) if name in gains else CONTROLLERS[name].default_params(dtype)
-            for name in config.controllers}
+    return {name: cast(gains[name]) if name in gains else
+            ALL_CONTROLLERS[name].default_params(dtype) for name in config.controllers}
+
+
+def scenario_text(config: SweepConfig) -> str:
+    """The task's title and the controllers' nominal model, as the manifest records them."""
+    n = config.nominal
+    return f"{config.scenario.title}; nominal model nominal_model(scenario_plant({n!r}), {n!r})"
 
 
 def manifest(config: SweepConfig, spec: UncertaintySpec, params: dict) -> dict:
@@ -151,8 +178,7 @@ def manifest(config: SweepConfig, spec: UncertaintySpec, params: dict) -> dict:
     cfg["n_steps"] = config.n_steps
     return {
         "format": FORMAT,
-        "scenario": "joint task, Sec. 3.4.2, (3.85); nominal model "
-                    "nominal_model(scenario_plant('default'), 'default')",
+        "scenario": scenario_text(config),
         "config": cfg,
         "spec": spec.to_dict(),
         "gains_sha256": {name: gains_digest(p) for name, p in params.items()},
@@ -219,18 +245,21 @@ def _load_chunk(path: Path, indices: np.ndarray) -> dict:
 
 
 @functools.lru_cache(maxsize=None)
-def _chunk_function(controller, n_steps: int, method: str):
-    """jit of the closed loop vmapped over (plant, state0); metrics only (decimation n_steps)."""
+def _chunk_function(task, controller, n_steps: int, method: str):
+    """``task.run`` vmapped over (plant, state0); metrics only (decimation n_steps).
 
-    def run(ctrl_params, nominal, plant, state0, dt, max_abs):
-        def member(p, s):
-            res = closed_loop(controller, ctrl_params, nominal, p, s, n_steps, dt, joint_task,
-                              decimation=n_steps, max_abs=max_abs, method=method)
-            return res.metrics, res.diverged, res.diverged_step
+    No jit around the vmap: ``closed_loop`` is jitted itself (one compile per shape, cached),
+    and under an outer jit the constants of the force task's plane (``Task.contact_params``)
+    would be tracers, which its NumPy validation (``dynamics.contact.validate_contact``)
+    refuses.
+    """
 
-        return jax.vmap(member)(plant, state0)
+    def member(ctrl_params, nominal, p, s, dt, max_abs):
+        res = task.run(controller, ctrl_params, nominal, p, s, n_steps, dt,
+                       decimation=n_steps, max_abs=max_abs, method=method)
+        return res.metrics, res.diverged, res.diverged_step
 
-    return jax.jit(run)
+    return jax.vmap(member, in_axes=(None, None, 0, 0, None, None))
 
 
 def _pad(tree, size: int):
@@ -263,10 +292,13 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     chunks (a sweep split over sessions; with ``out``, continue later with ``resume``).
     Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
     {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
-    "diverged_step"}}, "timing": {...}}``; when incomplete, ``members`` holds what this
-    process has (in member order).
+    "diverged_step"}}, "timing": {...}}``; ``config`` is the validated one (controllers and
+    duration filled in from the task); ``ise``, ``iae`` and ``max_abs_error`` have one column
+    per entry of the task's error (``Task.coordinates``), ``rms_effort`` one per input (9).
+    When incomplete, ``members`` holds what this process has (in member order).
     """
-    config.validate()
+    config = config.validate()
+    task = config.scenario
     spec = default_spec() if spec is None else spec
     if not isinstance(spec, UncertaintySpec):
         raise ValueError(f"spec: must be an UncertaintySpec, got {type(spec).__name__}")
@@ -293,8 +325,9 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     batched = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("members"))
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     padded = -(-config.chunk // len(devices)) * len(devices)
-    nominal = jax.device_put(nominal_model(scenario_plant("default", dtype), "default"),
-                             replicated)
+    nominal = jax.device_put(nominal_model(scenario_plant(config.nominal, dtype),
+                                           config.nominal), replicated)
+    zeta0 = task.initial_zeta(np.float64)
     dt = jax.device_put(jnp.asarray(config.dt, dtype), replicated)
     max_abs = jax.device_put(jnp.asarray(config.max_abs, dtype), replicated)
     all_indices = config.first_index + np.arange(config.members, dtype=np.int64)
@@ -307,8 +340,8 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     budget = math.inf if max_chunks is None else max_chunks
     stopped = False
     for name in config.controllers:
-        controller = CONTROLLERS[name]
-        fn = _chunk_function(controller, config.n_steps, config.method)
+        controller = ALL_CONTROLLERS[name]
+        fn = _chunk_function(task, controller, config.n_steps, config.method)
         cparams = jax.device_put(params[name], replicated)
         todo = [c for c in mine if out is None or not _chunk_path(out, name, c).exists()]
         ran, run_seconds, first_seconds = 0, 0.0, None
@@ -321,7 +354,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
                 stopped = True
                 break
             t0 = time.perf_counter()
-            ens = sample_ensemble(spec, chunks[c], dtype)
+            ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0)
             plant = jax.device_put(_pad(ens.plant, padded), batched)
             state0 = jax.device_put(_pad(ens.state0, padded), batched)
             metrics, diverged, diverged_step = jax.device_get(
@@ -389,24 +422,37 @@ def _progress(name, done, total, n, seconds, diverged):
 
 def add_sweep_parser(sub):
     """Register ``jaxuvms sweep`` on the CLI's subparsers."""
-    p = sub.add_parser("sweep", help="Monte Carlo robustness sweep of the joint task "
-                                     "(BS, NN, DL under the default uncertainty)")
+    p = sub.add_parser("sweep", help="Monte Carlo robustness sweep of a task under the default "
+                                     "uncertainty (joint: BS, NN, DL; triangle: TS, TS_PRINTED, "
+                                     "TS_JT; force: FC)")
+    p.add_argument("--task", choices=tuple(TASKS), default=SweepConfig.task,
+                   help="joint (Sec. 3.4.2), triangle (Sec. 4.2.4) or force (Sec. 4.3.3); "
+                        "default %(default)s")
     p.add_argument("--out", default="runs/sweep", help="output folder (chunks, manifest, report)")
     p.add_argument("--members", type=int, default=SweepConfig.members,
                    help="ensemble size (default %(default)s)")
     p.add_argument("--first-index", type=int, default=0,
                    help="index of the first member (e.g. 1000000 for a held-out ensemble)")
-    p.add_argument("--controller", nargs="+", choices=tuple(CONTROLLERS),
-                   default=list(DEFAULT_CONTROLLERS), help="controllers to sweep")
+    p.add_argument("--controller", nargs="+", choices=tuple(ALL_CONTROLLERS), default=None,
+                   help="controllers to sweep, taken by the task (default: the task's "
+                        + "; ".join(f"{t.name} {' '.join(t.default_controllers)}"
+                                    for t in TASKS.values()) + ")")
+    p.add_argument("--nominal", choices=MISMATCHES, default=SweepConfig.nominal,
+                   help="the controllers' nominal model, nominal_model(scenario_plant(N), "
+                        "N): 'default' (the default) is the joint task's mismatch (SPEC section "
+                        "7), 'matched' Tables 3.1-3.2 without current")
     p.add_argument("--spec", type=Path, default=None,
                    help="uncertainty spec (TOML); default: the built-in default_spec()")
     p.add_argument("--seed", type=int, default=None,
                    help="override the spec's sampling seed")
     p.add_argument("--sampler", choices=("sobol", "lhs", "random"), default=None,
                    help="override the spec's sampling method")
-    p.add_argument("--duration", type=float, default=SweepConfig.duration,
-                   help="seconds of the joint task (default %(default)s)")
-    p.add_argument("--dt", type=float, default=SweepConfig.dt, help="step in seconds")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds of the task (default: the task's; "
+                        + ", ".join(f"{t.name} {t.duration:g}" for t in TASKS.values()) + ")")
+    p.add_argument("--dt", type=float, default=SweepConfig.dt,
+                   help="step in seconds (at most the task's max_dt: "
+                        + ", ".join(f"{t.name} {t.max_dt:g}" for t in TASKS.values()) + ")")
     p.add_argument("--chunk", type=int, default=SweepConfig.chunk,
                    help="members per compiled batch (default %(default)s)")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
@@ -424,23 +470,28 @@ def cmd_sweep(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
-    from jaxuvms.sweep_report import summarize, write_sweep_report
+    from jaxuvms.sweep_report import summarize, summary_lines, write_sweep_report
 
     try:
         spec = default_spec() if args.spec is None else UncertaintySpec.from_toml(args.spec)
         if args.seed is not None or args.sampler is not None:
             spec = dataclasses.replace(spec, seed=spec.seed if args.seed is None else args.seed,
                                        method=args.sampler or spec.method)
-        config = SweepConfig(controllers=tuple(args.controller), members=args.members,
+        config = SweepConfig(controllers=None if args.controller is None else
+                             tuple(args.controller), members=args.members,
                              first_index=args.first_index, duration=args.duration, dt=args.dt,
                              chunk=min(args.chunk, args.members) if args.chunk >= 1
-                             else args.chunk, dtype=args.dtype).validate()
+                             else args.chunk, dtype=args.dtype, task=args.task,
+                             nominal=args.nominal).validate()
         gains = None
         if args.gains is not None:
             from jaxuvms.gains import load_gains
 
-            gains = {k: v for k, v in load_gains(args.gains, jnp.dtype(args.dtype)).items()
-                     if k in config.controllers}
+            loaded = load_gains(args.gains, jnp.dtype(args.dtype))
+            gains = {k: v for k, v in loaded.items() if k in config.controllers}
+            if not gains:
+                raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
+                                 f"swept controllers {list(config.controllers)}")
         result = run_sweep(config, spec, gains, out=args.out, resume=args.resume,
                            max_chunks=args.max_chunks)
     except (ValueError, OSError) as exc:
@@ -455,12 +506,8 @@ def cmd_sweep(args) -> int:
         return 0
     summary = summarize(result)
     written = write_sweep_report(result, summary, Path(args.out))
-    for name, s in summary["controllers"].items():
-        tot = s["ise_total"]
-        fail = s["failure"]
-        print(f"{name:>10}: total ISE mean {tot['mean']:.3e}, P95 {tot['p95']:.3e}, "
-              f"CVaR0.9 {tot['cvar_0.9']:.3e}; diverged {fail['failures']}/{fail['members']} "
-              f"(95% Wilson [{fail['wilson_95'][0]:.3f}, {fail['wilson_95'][1]:.3f}])")
+    for line in summary_lines(summary):
+        print(line)
     for path in written:
         print(f"  wrote {path}")
     return 0

@@ -1,9 +1,21 @@
 """Statistics and outputs of a Monte Carlo sweep (issue 5, item 3).
 
-Per member (``members.csv``, ``members_<controller>.npz``): the factor draws, ISE/IAE/max |e|/RMS
-effort per coordinate, total ISE (sum over the nine coordinates, m^2 s and rad^2 s added as in
-the reproduce report), joint ISE (q1..q3), total RMS effort ``sqrt(sum_j rms_j^2)`` (RMS of
-|tau|), the divergence flag and time.
+Per member (``members.csv``, ``members_<controller>.npz``): the factor draws, ISE/IAE/max |e| per
+entry of the task's error (``Task.coordinates``, units ``Task.units``), RMS effort per input,
+total ISE ``Task.total_ise``, total RMS effort ``sqrt(sum_j rms_j^2)`` (RMS of |tau|), the
+divergence flag and time, and per task:
+
+- joint (Sec. 3.4.2): total ISE = sum over the nine coordinates (m^2 s and rad^2 s added as in
+  the reproduce report); joint ISE (q1..q3);
+- triangle (Sec. 4.2.4): total ISE = sum over the end-effector's x, y, z (m^2 s);
+- force (Sec. 4.3.3): the error is ``[x, y, z (approach, t < 10 s), 200 N - f_n (hold, t >= 10
+  s)]`` (``scenarios.force_task_error``); total ISE is weighted, ``m^2 s + ISE_f / k^2`` (k =
+  1e4 N/m, the plane's stiffness: a force error counted as the depth error that produces it).
+  Besides it, in the units a force-control study uses: the hold-phase force ISE ``ISE_f``
+  (N^2 s), the RMS normal-force error over the hold ``sqrt(ISE_f / T_hold)`` (N; ``T_hold`` the
+  time of the steps with t >= 10 s) and the RMS tangential error ``sqrt((ISE_x + ISE_y) / T)``
+  (m, whole run). No max force error is reported: at the end of the approach the end-effector
+  reaches the plane with f_n ~ 0, so max |200 N - f_n| is about 200 N for every member.
 
 Summary per controller (``summary.json``, ``report.md``), over the members that did not diverge
 (a diverged member is frozen at its last valid state, so its ISE is truncated and would flatter
@@ -41,8 +53,10 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxuvms.simulate import COORDINATES
+from jaxuvms.control.references import FORCE_TASK_APPROACH
 from jaxuvms.report import pyplot
+from jaxuvms.scenarios import get_task
+from jaxuvms.simulate import COORDINATES  # the nine inputs' names (tau, RMS effort)
 from jaxuvms.uncertainty import factor_values
 
 QUANTILES = (50, 90, 95, 99)
@@ -126,19 +140,73 @@ def describe(x) -> dict:
     return d
 
 
+def hold_time(config) -> float:
+    """Seconds of the force task's hold phase: the steps with ``t = k dt >= 10 s`` (s)."""
+    k = np.arange(config.n_steps)
+    return float(np.sum(k * config.dt >= FORCE_TASK_APPROACH) * config.dt)
+
+
 def member_columns(result: dict, name: str) -> dict:
-    """Per-member derived quantities of controller ``name``."""
+    """Per-member derived quantities of controller ``name`` (module docstring)."""
     m = result["members"][name]
-    dt = result["config"].dt
-    return {
+    config = result["config"]
+    task, dt = config.scenario, config.dt
+    col = {
         "index": m["indices"],
         "values": factor_values(result["spec"], m["unit"]),
-        "ise_total": m["ise"].sum(axis=1),
-        "ise_joints": m["ise"][:, 6:].sum(axis=1),
+        "ise_total": task.total_ise(np.asarray(m["ise"], np.float64)),
+    }
+    if task.name == "joint":
+        col["ise_joints"] = m["ise"][:, 6:].sum(axis=1)
+    if task.name == "force":
+        hold = hold_time(config)
+        col["ise_f_n_hold"] = np.asarray(m["ise"][:, 3], np.float64)
+        col["rms_force_error_hold"] = np.sqrt(col["ise_f_n_hold"] / hold) if hold > 0 \
+            else np.full(col["index"].shape, np.nan)
+        col["rms_tangential_error"] = np.sqrt(m["ise"][:, :2].sum(axis=1)
+                                              / (config.n_steps * dt))
+    col.update({
         "rms_effort_total": np.sqrt(np.sum(m["rms_effort"] ** 2, axis=1)),
         "diverged": m["diverged"].astype(bool),
         "diverged_at_s": np.where(m["diverged"], m["diverged_step"] * dt, np.nan),
-    }
+    })
+    return col
+
+
+_NUMBERS = {3: "three", 4: "four", 9: "nine"}
+
+
+def ise_units(task) -> dict:
+    """Units of the summary's quantities for ``task``."""
+    squared = list(dict.fromkeys(f"{u}^2 s" for u in task.units))
+    if task.weights is None:
+        ise = (f"{' or '.join(squared)} (total: the sum of the "
+               f"{_NUMBERS.get(task.n_errors, task.n_errors)})")
+    else:
+        ise = ("; ".join(f"{c}: {u}^2 s" for c, u in zip(task.coordinates, task.units))
+               + " (total: weighted sum, weights " + ", ".join(
+                   f"{c} {w:g}" for c, w in zip(task.coordinates, task.total_weights())) + ")")
+    units = {"ise": ise, "rms_effort": "N or N m (total: sqrt of the sum of squares)"}
+    if task.name == "force":
+        units.update({
+            "ise_total": "m^2 s: ISE_x + ISE_y + ISE_z(approach) + ISE_f / k^2, k = 1e4 N/m "
+                         "(the plane's stiffness): a force error counted as the depth error "
+                         "that produces it",
+            "ise_f_n_hold": "N^2 s, normal-force error 200 N - f_n over the hold (t >= 10 s)",
+            "rms_force_error_hold": "N, sqrt(ise_f_n_hold / hold_time_s)",
+            "rms_tangential_error": "m, sqrt((ISE_x + ISE_y) / duration)",
+        })
+    return units
+
+
+def _described(task) -> tuple:
+    """The per-member quantities ``summarize`` describes, in report order."""
+    if task.name == "joint":
+        return "ise_total", "ise_joints", "rms_effort_total"
+    if task.name == "force":
+        return ("ise_total", "ise_f_n_hold", "rms_force_error_hold", "rms_tangential_error",
+                "rms_effort_total")
+    return "ise_total", "rms_effort_total"
 
 
 def summarize(result: dict) -> dict:
@@ -146,6 +214,7 @@ def summarize(result: dict) -> dict:
     if not result["complete"]:
         raise ValueError("summarize: the sweep is incomplete; resume it first")
     spec, config = result["spec"], result["config"]
+    task = config.scenario
     names = list(spec.names)
     controllers = {}
     for name in config.controllers:
@@ -153,9 +222,9 @@ def summarize(result: dict) -> dict:
         m = result["members"][name]
         ok = ~col["diverged"]
         n, k = int(col["diverged"].size), int(col["diverged"].sum())
-        s = {key: describe(col[key][ok]) for key in ("ise_total", "ise_joints",
-                                                      "rms_effort_total")}
-        s["ise_per_coordinate_mean"] = dict(zip(COORDINATES, m["ise"][ok].mean(0).tolist())) \
+        s = {key: describe(col[key][ok]) for key in _described(task)}
+        s["ise_per_coordinate_mean"] = dict(zip(task.coordinates,
+                                                m["ise"][ok].mean(0).tolist())) \
             if ok.any() else None
         if ok.any():
             worst = int(np.flatnonzero(ok)[np.argmax(col["ise_total"][ok])])
@@ -183,17 +252,37 @@ def summarize(result: dict) -> dict:
                 "spearman": dict(zip(names, rank_correlation(col["values"][ok], y).tolist())),
             }
         controllers[name] = s
-    return {
+    out = {
         "scenario": result["manifest"]["scenario"],
         "config": result["manifest"]["config"],
         "spec": result["manifest"]["spec"],
         "gains_sha256": result["manifest"]["gains_sha256"],
-        "units": {"ise": "m^2 s or rad^2 s (total: the sum of the nine)",
-                  "rms_effort": "N or N m (total: sqrt of the sum of squares)"},
+        "units": ise_units(task),
         "statistics_over": "members that did not diverge; diverged members count as failures",
         "controllers": controllers,
         "timing": result["timing"],
     }
+    if task.name == "force":
+        out["hold_time_s"] = hold_time(config)
+    return out
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """One line per controller for the command line: total ISE statistics and failures (and,
+    for the force task, the RMS force error over the hold)."""
+    force = summary["config"]["task"] == "force"
+    label = "weighted total ISE" if force else "total ISE"
+    lines = []
+    for name, s in summary["controllers"].items():
+        tot, fail = s["ise_total"], s["failure"]
+        stats = (f"{label} mean {tot['mean']:.3e}, P95 {tot['p95']:.3e}, "
+                 f"CVaR0.9 {tot['cvar_0.9']:.3e}" if tot["n"] else "all diverged")
+        if force and tot["n"]:
+            f = s["rms_force_error_hold"]
+            stats += f"; RMS force error (hold) mean {f['mean']:.3g} N, P95 {f['p95']:.3g} N"
+        lines.append(f"{name:>10}: {stats}; diverged {fail['failures']}/{fail['members']} "
+                     f"(95% Wilson [{fail['wilson_95'][0]:.3f}, {fail['wilson_95'][1]:.3f}])")
+    return lines
 
 
 def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
@@ -205,18 +294,20 @@ def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
     path.write_text(json.dumps(summary, indent=2) + "\n")
     written.append(path)
     names = list(result["spec"].names)
+    task = result["config"].scenario
+    derived = [k for k in _described(task) if k != "rms_effort_total"]
     path = out / "members.csv"
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["controller", "index", *names, *(f"ise_{c}" for c in COORDINATES),
-                    "ise_total", "ise_joints", *(f"rms_effort_{c}" for c in COORDINATES),
+        w.writerow(["controller", "index", *names, *(f"ise_{c}" for c in task.coordinates),
+                    *derived, *(f"rms_effort_{c}" for c in COORDINATES),
                     "rms_effort_total", "diverged", "diverged_at_s"])
         for name in result["config"].controllers:
             col, m = member_columns(result, name), result["members"][name]
             for i in range(col["index"].size):
                 w.writerow([name, int(col["index"][i]), *(f"{v:.9g}" for v in col["values"][i]),
-                            *(f"{v:.9g}" for v in m["ise"][i]), f"{col['ise_total'][i]:.9g}",
-                            f"{col['ise_joints'][i]:.9g}",
+                            *(f"{v:.9g}" for v in m["ise"][i]),
+                            *(f"{col[k][i]:.9g}" for k in derived),
                             *(f"{v:.9g}" for v in m["rms_effort"][i]),
                             f"{col['rms_effort_total'][i]:.9g}", int(col["diverged"][i]),
                             "" if not col["diverged"][i] else f"{col['diverged_at_s'][i]:.6g}"])
@@ -224,7 +315,8 @@ def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
     for name in result["config"].controllers:
         path = out / f"members_{name}.npz"
         col = member_columns(result, name)
-        np.savez_compressed(path, factor_names=np.array(names), **result["members"][name],
+        np.savez_compressed(path, factor_names=np.array(names),
+                            coordinates=np.array(task.coordinates), **result["members"][name],
                             values=col["values"], ise_total=col["ise_total"],
                             rms_effort_total=col["rms_effort_total"])
         written.append(path)
@@ -236,10 +328,18 @@ def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
     return written
 
 
+def _total_label(task) -> str:
+    """Axis and column label of the total ISE of ``task``."""
+    if task.name == "force":
+        return "weighted total ISE (m^2 s + ISE_f / k^2)"
+    return "total ISE (" + " + ".join(dict.fromkeys(f"{u}^2 s" for u in task.units)) + ")"
+
+
 def _markdown(s: dict, figures: list) -> str:
     cfg = s["config"]
+    task = get_task(cfg["task"])
     lines = [
-        "# Monte Carlo sweep of the joint task",
+        f"# Monte Carlo sweep of the {task.name} task",
         "",
         f"{cfg['members']} members (indices {cfg['first_index']}..."
         f"{cfg['first_index'] + cfg['members'] - 1}), {cfg['duration']:g} s at dt = "
@@ -248,8 +348,20 @@ def _markdown(s: dict, figures: list) -> str:
         f"(seed {s['spec']['seed']}). {s['scenario']}. Statistics over the members that did not "
         "diverge; diverged members are failures.",
         "",
-        "| controller | mean total ISE | std | P50 | P90 | P95 | P99 | max | CVaR0.9 | "
-        "RMS effort P95 | failures (95% Wilson) |",
+    ]
+    if task.name == "force":
+        lines += [
+            "Error entries: end-effector x and y against the reference over the whole run, z "
+            f"during the approach (t < {FORCE_TASK_APPROACH:g} s), and the normal-force error "
+            f"200 N - f_n over the hold (t >= {FORCE_TASK_APPROACH:g} s, {s['hold_time_s']:g} s "
+            "here). The total ISE is **weighted**: " + s["units"]["ise_total"] + ". The force "
+            "table below gives the force error in N: the hold-phase ISE_f (N^2 s) and the RMS "
+            "force error sqrt(ISE_f / hold time).",
+            "",
+        ]
+    lines += [
+        f"| controller | mean {_total_label(task)} | std | P50 | P90 | P95 | P99 | max | "
+        "CVaR0.9 | RMS effort P95 | failures (95% Wilson) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, c in s["controllers"].items():
@@ -263,6 +375,16 @@ def _markdown(s: dict, figures: list) -> str:
         else:
             lines.append(f"| {name} | (all diverged) | | | | | | | | | {f['failures']}/"
                          f"{f['members']} [{lo:.3f}, {hi:.3f}] |")
+    if task.name == "force":
+        lines += ["", "| controller | mean ISE_f (N^2 s) | P95 ISE_f | mean RMS force error (N) | "
+                  "P50 | P95 | max | mean RMS tangential error (m) | P95 |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for name, c in s["controllers"].items():
+            i, r, t = c["ise_f_n_hold"], c["rms_force_error_hold"], c["rms_tangential_error"]
+            if i["n"]:
+                lines.append(f"| {name} | {i['mean']:.4g} | {i['p95']:.4g} | {r['mean']:.4g} | "
+                             f"{r['p50']:.4g} | {r['p95']:.4g} | {r['max']:.4g} | "
+                             f"{t['mean']:.3g} | {t['p95']:.3g} |")
     for name, c in s["controllers"].items():
         if "worst_member" in c:
             w = c["worst_member"]
@@ -288,6 +410,7 @@ def _figures(result: dict, out: Path) -> list[Path]:
     plt = pyplot()
     if plt is None:
         return []
+    label = _total_label(result["config"].scenario)
     names = list(result["config"].controllers)
     data = {}
     for name in names:
@@ -303,10 +426,10 @@ def _figures(result: dict, out: Path) -> list[Path]:
                 if positive.size > 1 and positive.max() > positive.min() else 20
             ax.hist(x, bins=edges, histtype="step", label=f"{name} (n={x.size})")
     ax.set_xscale("log")
-    ax.set_xlabel("total ISE (m^2 s + rad^2 s)")
+    ax.set_xlabel(label)
     ax.set_ylabel("members")
     ax.legend()
-    ax.set_title("Monte Carlo sweep: total ISE per controller")
+    ax.set_title(f"Monte Carlo sweep of the {result['config'].task} task: total ISE per controller")
     path = out / "ise_histogram.png"
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -318,8 +441,8 @@ def _figures(result: dict, out: Path) -> list[Path]:
         ax.boxplot([data[n] for n in shown], whis=(5, 95))
         ax.set_xticks(range(1, len(shown) + 1), shown)
     ax.set_yscale("log")
-    ax.set_ylabel("total ISE (m^2 s + rad^2 s); whiskers P5-P95")
-    ax.set_title("Monte Carlo sweep: total ISE per controller")
+    ax.set_ylabel(f"{label}; whiskers P5-P95")
+    ax.set_title(f"Monte Carlo sweep of the {result['config'].task} task: total ISE per controller")
     path = out / "ise_boxplot.png"
     fig.tight_layout()
     fig.savefig(path, dpi=120)

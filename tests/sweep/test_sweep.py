@@ -132,7 +132,7 @@ def test_four_host_devices_give_the_one_device_results(tmp_path, batch8):
     ({"controllers": ("XX",)}, "^controllers:"),
     ({"controllers": ()}, "^controllers:"),
     ({"duration": -1.0}, "^duration:"),
-    ({"dt": 0.1}, r"^dt: must be in \(0, 0.01\]"),
+    ({"dt": 0.002}, r"^dt: must be in \(0, 0.001\] s \(the joint task's max_dt\)"),
     ({"chunk": 0}, "^chunk:"),
     ({"dtype": "float16"}, "^dtype:"),
     ({"first_index": 2**30}, "^first_index:"),
