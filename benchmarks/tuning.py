@@ -142,7 +142,9 @@ def timing(controller, members, duration, decimation):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--controller", choices=sorted(tune.TUNED_FIELDS), default="NN")
+    # the joint-task controllers: the memory model and its loss here are the joint task's
+    ap.add_argument("--controller", default="NN",
+                    choices=sorted(c for c, t in tune.TASK_OF.items() if t == "joint"))
     ap.add_argument("--out", default=os.path.join(HERE, "results", "tuning.json"))
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--fit-only", action="store_true",

@@ -1,8 +1,11 @@
 """Gradient-based gain tuning through the differentiable closed loop, with a CMA-ES baseline.
 
-The gains of NN (Sec. 3.2) or DL (Sec. 3.3) are tuned on the joint task (Sec. 3.4.2) against
-an ensemble of sampled plants (``jaxuvms.uncertainty``); the controller keeps its fixed nominal
-model (``nominal_model(scenario_plant("default"))``), it never sees the sampled truth.
+The gains of one controller are tuned on its task (``TASK_OF``, ``jaxuvms.scenarios``): NN
+(Sec. 3.2) and DL (Sec. 3.3) on the joint task (Sec. 3.4.2), TS (Sec. 4.2, adopted mapping) on
+the end-effector triangle (Sec. 4.2.4), FC (Sec. 4.3) on the force task (Sec. 4.3.3), against
+an ensemble of sampled plants (``jaxuvms.uncertainty``) whose members start at the task's
+``initial_zeta`` plus the spec's offsets. The controller keeps its fixed nominal model
+(``nominal_model(scenario_plant("default"))``), it never sees the sampled truth.
 
 Parameterisation (``GainSpace``). Every tuned gain ``g`` is positive and bounded through a
 log-sigmoid map of an unconstrained ``z``::
@@ -25,17 +28,44 @@ The boxes (``gain_bounds``) are what the closed loop bears at dt = 1 ms:
   1.76, which is why it limit-cycles, SPEC section 5) and ``mu >= 50/4``. The outer loop's gain
   inside the saturation layer is ``rho_w / c_w`` (3.81)-(3.82): ``rho_w <= c_w / dt`` (3.0)
   keeps it <= 1 rad per step. k_n, k_w, rho_n, gamma: [default/4, default*4].
+- TS (4.15)-(4.18): with the model exact, each task-space axis obeys
+  ``e''' + K_v e'' + K_p e' + K_i e = 0`` (4.18), Hurwitz iff ``K_v K_p > K_i``; the defaults
+  (4.35) are K_p = 10, K_v = 5, K_i = 5. A factor 4 would break it ((1.25)(2.5) = 3.1 < 20), so
+  k_p, k_v, k_i live in [default/2, default*2]: (2.5)(5) = 12.5 > 10, every point Hurwitz, and
+  the real parts of the poles stay above -K_v >= -10 1/s (0.01 per 1 ms step). k_xi (null-space
+  damping (4.12), 20 1/s) and gamma ((4.27), 20): [default/4, default*4]; the largest k_xi,
+  80 1/s, is dt k_xi = 0.08 per 1 ms step, well inside explicit stability (< 2) and monotone
+  (< 1) damping.
+- FC (4.38)-(4.39) read as in SPEC section 5 (``control.force``): while touching, the normal
+  force error obeys ``f''' + k K_fv f'' + k K_fp f' + k K_fi f = 0`` (k = 1e4 N/m, the plane's
+  stiffness), Hurwitz iff ``k K_fv K_fp > K_fi``. k_fp, k_fv, k_fi (0.01, 0.005, 0.005) live in
+  [default/4, default*4]: (k K_fv)_min (k K_fp)_min = (12.5)(25) = 312 > (k K_fi)_max = 200.
+  The fast pole at the box's stiff corner (k K_fv = 200 1/s) is near -200 1/s, 0.2 per 1 ms
+  step, below 0.3/dt. The motion gains ``motion.k_p``, ``motion.k_v``, ``motion.k_i`` (the TS
+  law along the approach and on the tangent plane) take TS's factor 2 for the same reason;
+  the rest of the motion loop (k_xi, gamma, q, RBF) stays at its defaults.
 
-Loss (``objective``): per member the total ISE (sum over the nine coordinates of (3.85)'s
-task, SPEC section 8) over the horizon; the ensemble loss is its mean (or CVaR at level
+Loss (``objective``): per member the task's weighted total ISE (``Task.total_ise``, SPEC
+section 8) over the horizon: the plain sum over the nine coordinates of (3.85) for the joint
+task, over the end-effector's x, y, z for the triangle, and for the force task x, y, z of the
+approach plus the normal force error weighted by 1/k^2 (a force error counted as the depth
+error that produces it). The ensemble loss is its mean (or CVaR at level
 ``cvar``: mean of the worst ``1 - cvar`` fraction), divided by the same loss of the
 dissertation's gains on the training ensemble (so the defaults score 1). A member that diverges
 is frozen by ``closed_loop``; its ISE is extrapolated to the horizon and charged a penalty of
 ``DIVERGED_PENALTY`` default losses. Effort constraint (exact penalty): with ``r_c`` the
 ensemble-mean RMS effort of coordinate c divided by that of the default gains,
-``effort_weight * sum_c max(0, r_c - (1 - effort_margin))`` is added, so tuned gains do not
-buy their ISE with torque. DL is tuned with ``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated
-with ``sign`` restored; rollouts are checkpointed (``closed_loop(checkpoint=True)``).
+``effort_weight * sum_c max(0, r_c - (1 - effort_margin))`` is added (c: the nine joint-space
+inputs tau, on every task), so tuned gains do not buy their ISE with torque. DL is tuned with
+``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated with ``sign`` restored; TS and FC are trained
+and evaluated as themselves. Rollouts are ``task_rollout`` (``task.run`` with the plane's
+parameters passed in) with ``checkpoint=True`` (``closed_loop``'s two-level checkpointing).
+
+Default horizons (``CONTROLLER_DEFAULTS``): NN and DL 1 s of the joint task; TS 5 s of the
+triangle (half of its first side); FC 15 s of the force task, so that the approach (10 s;
+contact near 9.3 s) is followed by about 5 s of pressing. The default iteration counts are
+sized from the measured cost of one forward and one gradient evaluation so that a default run
+of one controller takes about ``DEFAULT_RUN_TIMES`` on an idle 2-core machine.
 
 Optimisers, both on the same loss, ensemble and ``z``:
 
@@ -70,20 +100,38 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxuvms.control import (
-    CONTROLLERS,
+    ALL_CONTROLLERS,
     closed_loop,
     joint_task,
     nominal_model,
     scenario_plant,
 )
+from jaxuvms.control.interface import flat_fields, with_fields
 from jaxuvms.dynamics import DEFAULT_DT, mass_matrix
+from jaxuvms.scenarios import TASKS
 
-TUNED_FIELDS = {
+TUNED_FIELDS = {  # dotted names for nested parameters (control.interface.flat_fields)
     "NN": ("k_p", "k_d", "k_i", "gamma"),
     "DL": ("k_n", "mu", "rho_n", "k_w", "rho_w", "gamma"),
+    "TS": ("k_p", "k_v", "k_i", "k_xi", "gamma"),
+    "FC": ("k_fp", "k_fv", "k_fi", "motion.k_p", "motion.k_v", "motion.k_i"),
 }
-TRAINING_CONTROLLER = {"NN": "NN", "DL": "DL_SMOOTH"}  # smooth surrogate of sign for DL
-BOX_FACTOR = 4.0  # every gain in [default / 4, default * 4] unless a stability limit is lower
+TASK_OF = {"NN": "joint", "DL": "joint", "TS": "triangle", "FC": "force"}  # jaxuvms.scenarios
+TRAINING_CONTROLLER = {"NN": "NN", "DL": "DL_SMOOTH", "TS": "TS", "FC": "FC"}  # DL: smooth sign
+DEFAULT_CONTROLLERS = ("NN", "DL")  # what ``jaxuvms tune`` runs without --controller
+BOX_FACTOR = 4.0  # every gain in [default / 4, default * 4] unless listed in BOX_FACTORS
+BOX_FACTORS = {  # narrower boxes where factor 4 would leave the Hurwitz region (docstring)
+    ("TS", "k_p"): 2.0, ("TS", "k_v"): 2.0, ("TS", "k_i"): 2.0,
+    ("FC", "motion.k_p"): 2.0, ("FC", "motion.k_v"): 2.0, ("FC", "motion.k_i"): 2.0,
+}
+# per controller: rollout horizon (s) and Adam iterations of a default run (module docstring)
+CONTROLLER_DEFAULTS = {
+    "NN": {"duration": 1.0, "iterations": 20},
+    "DL": {"duration": 1.0, "iterations": 20},
+    "TS": {"duration": 5.0, "iterations": 16},
+    "FC": {"duration": 15.0, "iterations": 4},
+}
+DEFAULT_RUN_TIMES = "TS 15 min, FC 15 min (NN 47 min, DL 11 min: benchmarks/README.md)"
 DIVERGED_PENALTY = 10.0  # default losses charged to a diverged member
 HELD_OUT_OFFSET = 1_000_000  # held-out members: indices HELD_OUT_OFFSET + arange(n)
 FORMAT = "jaxuvms-tune-state/1"
@@ -102,11 +150,13 @@ def gain_bounds(name: str, nominal, dt=DEFAULT_DT) -> dict:
     """``{field: (lo, hi)}`` (NumPy arrays shaped like the field); see the module docstring."""
     if name not in TUNED_FIELDS:
         raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got {name!r}")
-    defaults = CONTROLLERS[name].default_params(None)
+    defaults = ALL_CONTROLLERS[name].default_params(None)
+    values = flat_fields(defaults)
     bounds = {}
     for f in TUNED_FIELDS[name]:
-        g = np.asarray(getattr(defaults, f), np.float64)
-        bounds[f] = (g / BOX_FACTOR, g * BOX_FACTOR)
+        g = np.asarray(values[f], np.float64)
+        factor = BOX_FACTORS.get((name, f), BOX_FACTOR)
+        bounds[f] = (g / factor, g * factor)
     if name == "DL":
         mu_max = lambda_min_along_joint_task(nominal, dt) / dt  # dt mu / lambda_min <= 1
         lo, hi = bounds["mu"]
@@ -114,7 +164,7 @@ def gain_bounds(name: str, nominal, dt=DEFAULT_DT) -> dict:
         lo, hi = bounds["rho_w"]
         bounds["rho_w"] = (lo, np.minimum(hi, float(defaults.c_w) / dt))  # rho_w dt / c_w <= 1
     for f, (lo, hi) in bounds.items():
-        g = np.asarray(getattr(defaults, f))
+        g = np.asarray(values[f])
         if not np.all((lo < g) & (g < hi)):
             raise ValueError(f"{name}.{f}: default {g} outside its box [{lo}, {hi}]")
     return bounds
@@ -161,30 +211,35 @@ def z_from_gains(space: GainSpace, gains) -> np.ndarray:
 def params_from_z(space: GainSpace, z, base):
     """``base`` (the controller's params) with the tuned fields set from ``z``."""
     flat = gains_from_z(space, z)
+    values = flat_fields(base)
     out, i = {}, 0
     for f, shape in zip(space.fields, space.shapes):
         n = int(np.prod(shape, dtype=int))
-        out[f] = flat[i:i + n].reshape(shape).astype(getattr(base, f).dtype)
+        out[f] = flat[i:i + n].reshape(shape).astype(values[f].dtype)
         i += n
-    return base.replace(**out)
+    return with_fields(base, out)
 
 
 def z_from_params(space: GainSpace, params) -> np.ndarray:
-    flat = np.concatenate([np.ravel(np.asarray(getattr(params, f), np.float64))
-                           for f in space.fields])
+    values = flat_fields(params)
+    flat = np.concatenate([np.ravel(np.asarray(values[f], np.float64)) for f in space.fields])
     return z_from_gains(space, flat)
 
 
 @dataclass(frozen=True)
 class TuneConfig:
-    """One tuning job for one controller (``controller`` in {"NN", "DL"})."""
+    """One tuning job for one controller (a key of ``TUNED_FIELDS``) on its task (``TASK_OF``).
+
+    ``duration`` and ``iterations`` left at ``None`` take the controller's
+    ``CONTROLLER_DEFAULTS``.
+    """
 
     controller: str = "NN"
     members: int = 8  # training ensemble
     held_out_members: int = 16
-    duration: float = 1.0  # s, horizon of every rollout
+    duration: float | None = None  # s, horizon of every rollout
     dt: float = DEFAULT_DT
-    iterations: int = 20  # Adam iterations
+    iterations: int | None = None  # Adam iterations
     learning_rate: float = 0.1  # in z (log-sigmoid) units
     clip_norm: float = 1.0
     cvar: float = 0.0  # 0: mean ISE; in (0, 1): CVaR at that level
@@ -195,9 +250,21 @@ class TuneConfig:
     seed: int = 0  # CMA-ES seed (the ensemble's seed is the uncertainty spec's)
     decimation: int = 100
 
+    def __post_init__(self):
+        for key, value in CONTROLLER_DEFAULTS.get(self.controller, {}).items():
+            if getattr(self, key) is None:
+                object.__setattr__(self, key, value)
+
+    @property
+    def task(self):
+        """The ``scenarios.Task`` the controller is tuned on."""
+        return TASKS[TASK_OF[self.controller]]
+
     def validate(self):
+        if self.controller not in TUNED_FIELDS:
+            raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got "
+                             f"{self.controller!r}")
         checks = [
-            ("controller", self.controller in TUNED_FIELDS, f"one of {sorted(TUNED_FIELDS)}"),
             ("members", isinstance(self.members, int) and 1 <= self.members <= 100_000,
              "an integer in [1, 100000]"),
             ("held_out_members", isinstance(self.held_out_members, int)
@@ -247,15 +314,29 @@ class Problem(NamedTuple):
     ref_loss: float  # training loss of the defaults (ISE part), the loss unit
     ref_effort: np.ndarray  # (9,) ensemble-mean RMS effort of the defaults
     config: TuneConfig
+    contact: object = None  # the task's contact parameters (force task's plane), or None
 
 
-def _member_costs(controller, params, problem_parts, n_steps, dt, decimation):
-    nominal, plant, state0 = problem_parts
-    res = jax.vmap(lambda p, s: closed_loop(controller, params, nominal, p, s, n_steps, dt,
-                                            joint_task, decimation=decimation,
-                                            checkpoint=True))(plant, state0)
+def task_rollout(task, controller, params, nominal, plant, state0, n_steps, dt, contact,
+                 **kwargs):
+    """``task.run`` with the contact parameters given (``contact``, from
+    ``task.contact_params(dtype)`` evaluated outside any trace): ``Task.run`` builds them
+    itself, and inside ``jax.jit`` the NumPy validation of the force task's plane
+    (``dynamics.contact.validate_contact``) refuses the traced constants."""
+    return closed_loop(controller, params, nominal, plant, state0, n_steps, dt, task.reference,
+                       output=task.output, contact=task.contact, contact_params=contact,
+                       error=task.error, **kwargs)
+
+
+def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation):
+    """Per member: the task's weighted total ISE (extrapolated if frozen), RMS effort (9,),
+    diverged."""
+    nominal, plant, state0, contact = problem_parts
+    res = jax.vmap(lambda p, s: task_rollout(task, controller, params, nominal, p, s, n_steps,
+                                             dt, contact, decimation=decimation,
+                                             checkpoint=True))(plant, state0)
     n_valid = jnp.maximum(res.diverged_step, 1).astype(res.metrics.ise.dtype)
-    ise = jnp.sum(res.metrics.ise, axis=-1) * (n_steps / n_valid)  # extrapolated if frozen
+    ise = task.total_ise(res.metrics.ise) * (n_steps / n_valid)
     return ise, res.metrics.rms_effort, res.diverged
 
 
@@ -272,11 +353,12 @@ def ensemble_loss(ise, diverged, cvar, ref_loss):
 def objective(problem: Problem, z, controller=None):
     """(loss, aux) at z; aux = dict(ise_loss, effort_ratio (9,), diverged fraction)."""
     cfg = problem.config
-    controller = controller or CONTROLLERS[TRAINING_CONTROLLER[cfg.controller]]
+    controller = controller or ALL_CONTROLLERS[TRAINING_CONTROLLER[cfg.controller]]
     params = params_from_z(problem.space, z, problem.base)
     dt = jnp.asarray(cfg.dt, z.dtype)
-    ise, effort, diverged = _member_costs(controller, params,
-                                          (problem.nominal, problem.plant, problem.state0),
+    ise, effort, diverged = _member_costs(controller, cfg.task, params,
+                                          (problem.nominal, problem.plant, problem.state0,
+                                           problem.contact),
                                           cfg.n_steps, dt, cfg.decimation)
     ise_loss = ensemble_loss(ise, diverged, cfg.cvar, problem.ref_loss)
     ratio = jnp.mean(effort, axis=0) / jnp.asarray(problem.ref_effort, z.dtype)
@@ -292,16 +374,19 @@ def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64) -> Problem:
     name = config.controller
     nominal = nominal_model(scenario_plant("default", dtype), "default")
     space = gain_space(name, nominal, config.dt)
-    base = CONTROLLERS[name].default_params(dtype)
-    controller = CONTROLLERS[TRAINING_CONTROLLER[name]]
+    base = ALL_CONTROLLERS[name].default_params(dtype)
+    controller = ALL_CONTROLLERS[TRAINING_CONTROLLER[name]]
+    contact = config.task.contact_params(dtype)
     ise, effort, diverged = jax.jit(functools.partial(
-        _member_costs, controller, n_steps=config.n_steps, decimation=config.decimation))(
-        base, (nominal, ensemble.plant, ensemble.state0), dt=jnp.asarray(config.dt, dtype))
+        _member_costs, controller, config.task, n_steps=config.n_steps,
+        decimation=config.decimation))(
+        base, (nominal, ensemble.plant, ensemble.state0, contact),
+        dt=jnp.asarray(config.dt, dtype))
     if bool(jnp.any(diverged)):
         raise ValueError(f"ensemble: the default {name} gains diverge on "
                          f"{int(jnp.sum(diverged))} training member(s); narrow the spec")
     return Problem(space, base, nominal, ensemble.plant, ensemble.state0,
-                   float(jnp.mean(ise)), np.asarray(jnp.mean(effort, axis=0)), config)
+                   float(jnp.mean(ise)), np.asarray(jnp.mean(effort, axis=0)), config, contact)
 
 
 def problem_dtype(problem: Problem):
@@ -511,21 +596,25 @@ def best_adam_iterate(adam: dict) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _evaluator(controller_name: str, n_steps: int, decimation: int):
-    """One jitted held-out rollout per controller and horizon (compiled once, reused)."""
-    return jax.jit(lambda p, nominal, pl, s0, dt: jax.vmap(lambda a, b: closed_loop(
-        CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, joint_task,
+def _evaluator(controller_name: str, task_name: str, n_steps: int, decimation: int):
+    """One jitted held-out rollout per controller, task and horizon (compiled once, reused)."""
+    task = TASKS[task_name]
+    return jax.jit(lambda p, nominal, pl, s0, dt, contact: jax.vmap(lambda a, b: task_rollout(
+        task, ALL_CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, contact,
         decimation=decimation))(pl, s0))
 
 
 def evaluate(controller_name: str, params, nominal, ensemble, config: TuneConfig) -> dict:
-    """Held-out metrics of ``params`` under the evaluation controller (DL with ``sign``)."""
+    """Held-out metrics of ``params`` under the evaluation controller (DL with ``sign``) on
+    the controller's task; ISE totals weighted by ``task.total_ise``."""
     dtype = jax.tree_util.tree_leaves(params)[0].dtype
-    res = _evaluator(controller_name, config.n_steps, config.decimation)(
-        params, nominal, ensemble.plant, ensemble.state0, jnp.asarray(config.dt, dtype))
+    task = config.task
+    res = _evaluator(controller_name, task.name, config.n_steps, config.decimation)(
+        params, nominal, ensemble.plant, ensemble.state0, jnp.asarray(config.dt, dtype),
+        task.contact_params(dtype))
     ise = np.asarray(res.metrics.ise)
     effort = np.asarray(res.metrics.rms_effort)
-    total = ise.sum(axis=1)
+    total = task.total_ise(ise)
     return {
         "mean_ise": float(total.mean()),
         "p90_ise": float(np.quantile(total, 0.9)),
@@ -585,6 +674,9 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
                     / np.asarray(evals["default"]["mean_rms_effort_per_coordinate"]))
     result = {
         "controller": name, "training_controller": TRAINING_CONTROLLER[name],
+        "task": config.task.name, "task_title": config.task.title,
+        "coordinates": config.task.coordinates, "units": config.task.units,
+        "weights": config.task.total_weights(),
         "config": asdict(config), "bounds": {"lo": problem.space.lo, "hi": problem.space.hi,
                                              "fields": problem.space.fields},
         "training_reference": {"mean_ise": problem.ref_loss, "rms_effort": problem.ref_effort},
@@ -602,14 +694,17 @@ def problem_dtype_of(ensemble):
     return ensemble.state0.zeta.dtype
 
 
-def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64):
+def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64, task="joint"):
     """Training members ``arange(members)`` and held-out ``HELD_OUT_OFFSET + arange(n)`` of the
-    default uncertainty spec (disjoint indices)."""
+    default uncertainty spec (disjoint indices), starting from ``task``'s ``initial_zeta``
+    (plus the spec's initial offsets)."""
     from jaxuvms.uncertainty import default_spec, sample_ensemble
 
     spec = default_spec()
-    train = sample_ensemble(spec, np.arange(members), dtype=dtype)
-    held_out = sample_ensemble(spec, HELD_OUT_OFFSET + np.arange(held_out_members), dtype=dtype)
+    zeta0 = np.asarray(TASKS[task].initial_zeta(jnp.float64), np.float64)
+    train = sample_ensemble(spec, np.arange(members), dtype=dtype, zeta0=zeta0)
+    held_out = sample_ensemble(spec, HELD_OUT_OFFSET + np.arange(held_out_members), dtype=dtype,
+                               zeta0=zeta0)
     return spec, train, held_out
 
 
@@ -621,10 +716,12 @@ def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
     out = Path(out)
     results = []
     for config in configs:
-        _, train, held_out = tuning_ensembles(config.members, config.held_out_members)
+        _, train, held_out = tuning_ensembles(config.members, config.held_out_members,
+                                              task=config.task.name)
         results.append(tune_controller(config, train, held_out, out, resume, log))
-    meta = {"source": "jaxuvms tune", "task": "joint task (3.85), default mismatch",
+    meta = {"source": "jaxuvms tune", "mismatch": "default (nominal_model of the default plant)",
             "controllers": {r["controller"]: {
+                "task": r["task"], "task_title": r["task_title"],
                 "held_out_ise_reduction": r["held_out_ise_reduction"],
                 "training_controller": r["training_controller"],
                 "members": r["config"]["members"], "duration_s": r["config"]["duration"],
@@ -637,7 +734,7 @@ def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
 
 def cmd_tune(args) -> int:
     jax.config.update("jax_enable_x64", True)
-    controllers = args.controller or ["NN", "DL"]
+    controllers = args.controller or list(DEFAULT_CONTROLLERS)
     try:
         configs = [TuneConfig(controller=c, members=args.members,
                               held_out_members=args.held_out_members, duration=args.duration,
@@ -655,7 +752,7 @@ def cmd_tune(args) -> int:
         return 2
     for r in done["results"]:
         c = r["comparison"]
-        line = (f"{r['controller']}: held-out mean ISE {r['held_out']['default']['mean_ise']:.3e}"
+        line = (f"{r['controller']} ({r['task']} task): held-out mean ISE {r['held_out']['default']['mean_ise']:.3e}"
                 f" -> {r['held_out']['adam']['mean_ise']:.3e} (x{r['held_out_ise_reduction']:.2f}"
                 f" lower), RMS effort not raised: {r['held_out_effort_not_raised']}")
         if "cmaes_final_loss" in c:
@@ -694,19 +791,25 @@ def add_tune_parser(subparsers) -> None:
         return value
 
     d = TuneConfig()
+    per = "; ".join(f"{c} {v['iterations']}" for c, v in CONTROLLER_DEFAULTS.items())
+    horizons = "; ".join(f"{c} {v['duration']:g} s" for c, v in CONTROLLER_DEFAULTS.items())
     p = subparsers.add_parser(
-        "tune", help="gradient (Adam) gain tuning of NN/DL on an ensemble, CMA-ES baseline",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        "tune", help="gradient (Adam) gain tuning of NN/DL/TS/FC on an ensemble, CMA-ES "
+                     "baseline", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", action="append", choices=sorted(TUNED_FIELDS),
-                   help="controller to tune (repeatable); default NN and DL")
-    p.add_argument("--iterations", type=nonneg_int, default=d.iterations,
-                   help=f"Adam iterations (default {d.iterations})")
+                   help="controller to tune (repeatable), on its task: "
+                        + ", ".join(f"{c} {t}" for c, t in TASK_OF.items())
+                        + f"; default {' and '.join(DEFAULT_CONTROLLERS)}. On an idle 2-core "
+                          "machine a default run takes about: " + DEFAULT_RUN_TIMES)
+    p.add_argument("--iterations", type=nonneg_int, default=None,
+                   help=f"Adam iterations (default per controller: {per})")
     p.add_argument("--members", type=_positive_int, default=d.members,
                    help=f"training ensemble size (default {d.members})")
     p.add_argument("--held-out-members", type=_positive_int, default=d.held_out_members,
                    help=f"held-out ensemble size (default {d.held_out_members})")
-    p.add_argument("--duration", type=_positive_float, default=d.duration,
-                   help=f"rollout horizon in s (default {d.duration:g})")
+    p.add_argument("--duration", type=_positive_float, default=None,
+                   help=f"rollout horizon in s (default per controller: {horizons})")
     p.add_argument("--learning-rate", type=_positive_float, default=d.learning_rate,
                    help=f"Adam step in z units (default {d.learning_rate:g})")
     p.add_argument("--cvar", type=_fraction, default=d.cvar,

@@ -3,9 +3,9 @@
 - ``tune_curves.png``: per controller, training loss vs forward-rollout equivalents for Adam
   and CMA-ES (best so far, and each generation's best) in one panel; Adam's gradient norm per
   iteration beside it.
-- ``tune_report.md``: bounds, cost conversion, before/after on the held-out ensemble (mean and
-  P90 total ISE, RMS effort per coordinate), and whether Adam reached CMA-ES's final loss with
-  <= 1/4 of its rollout equivalents.
+- ``tune_report.md``: task, bounds, cost conversion, before/after on the held-out ensemble (mean
+  and P90 of the task's weighted total ISE, ISE per error entry, RMS effort per joint-space
+  input), and whether Adam reached CMA-ES's final loss with <= 1/4 of its rollout equivalents.
 - ``tune.json``: everything above as numbers (histories included).
 """
 
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxuvms.control.interface import flat_fields
 from jaxuvms.simulate import COORDINATES
 from jaxuvms.tune import EFFORT_RTOL
 
@@ -31,8 +32,8 @@ def _jsonable(x):
         return float(x) if np.isfinite(x) else None
     if isinstance(x, (np.integer, np.bool_)):
         return x.item()
-    if hasattr(x, "__dataclass_fields__"):
-        return {f: _jsonable(np.asarray(getattr(x, f))) for f in x.__dataclass_fields__}
+    if hasattr(x, "__dataclass_fields__"):  # parameters, nested ones (FC's motion) by name
+        return {f: _jsonable(np.asarray(v)) for f, v in flat_fields(x).items()}
     return x
 
 
@@ -63,7 +64,8 @@ def _curves(results, path: Path) -> Path:
         ax.set_yscale("log")
         ax.set_xlabel("forward-rollout equivalents")
         ax.set_ylabel("training loss (default = 1)")
-        ax.set_title(f"{r['controller']} (trained as {r['training_controller']})")
+        ax.set_title(f"{r['controller']} on the {r['task']} task "
+                     f"(trained as {r['training_controller']})")
         ax.legend(fontsize=8)
         ax = row[1]
         if len(adam["grad_norm"]):
@@ -84,7 +86,12 @@ def _markdown(results) -> str:
         cfg, cost, cmp_ = r["config"], r["cost"], r["comparison"]
         ev = r["held_out"]
         lines += [
-            f"## {r['controller']}",
+            f"## {r['controller']} ({r['task_title']})",
+            "",
+            f"Task `{r['task']}`; total ISE = sum of the ISE of "
+            + ", ".join(f"{c} ({u}^2 s)" + ("" if w == 1 else f" x {w:.3g}")
+                        for c, u, w in zip(r["coordinates"], r["units"], r["weights"]))
+            + ".",
             "",
             f"Trained as `{r['training_controller']}` on members {int(r['train_indices'][0])}.."
             f"{int(r['train_indices'][-1])} ({cfg['members']}), evaluated as "
@@ -109,6 +116,12 @@ def _markdown(results) -> str:
             eff = ", ".join(f"{v:.3g}" for v in e["mean_rms_effort_per_coordinate"])
             lines.append(f"| {label} | {e['mean_ise']:.4g} | {e['p90_ise']:.4g} | "
                          f"{e['max_ise']:.4g} | {e['diverged']}/{e['members']} | {eff} |")
+        lines += ["", "Held-out mean ISE per error entry:", "",
+                  "| gains | " + " | ".join(r["coordinates"]) + " |",
+                  "|---|" + "---|" * len(r["coordinates"])]
+        for label, e in ev.items():
+            lines.append(f"| {label} | " + " | ".join(
+                f"{v:.3g}" for v in e["mean_ise_per_coordinate"]) + " |")
         ratio = np.asarray(r["held_out_effort_ratio_per_coordinate"])
         worst = int(np.argmax(ratio))
         raised = np.flatnonzero(ratio > 1 + EFFORT_RTOL)
@@ -142,10 +155,10 @@ def _markdown(results) -> str:
         lines.append("")
         lines.append("Tuned gains (bounds lo..hi):")
         lines.append("")
-        tuned = r["tuned_params"]
+        tuned = flat_fields(r["tuned_params"])
         i = 0
         for f in r["bounds"]["fields"]:
-            value = np.ravel(np.asarray(getattr(tuned, f)))
+            value = np.ravel(np.asarray(tuned[f]))
             lo = r["bounds"]["lo"][i:i + value.size]
             hi = r["bounds"]["hi"][i:i + value.size]
             i += value.size

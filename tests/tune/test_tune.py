@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuvms.control import CONTROLLERS, nominal_model, scenario_plant
+from jaxuvms.control import ALL_CONTROLLERS, nominal_model, scenario_plant
+from jaxuvms.control.interface import flat_fields
 from jaxuvms.dynamics import mass_matrix
 from jaxuvms.tune import (
     HELD_OUT_OFFSET,
@@ -55,11 +56,11 @@ def _nominal():
 @pytest.mark.parametrize("name", sorted(TUNED_FIELDS))
 def test_parameterisation_round_trip_and_bounds(name):
     space = gain_space(name, _nominal())
-    defaults = CONTROLLERS[name].default_params(jnp.float64)
+    defaults = ALL_CONTROLLERS[name].default_params(jnp.float64)
     z0 = z_from_params(space, defaults)
     back = params_from_z(space, jnp.asarray(z0), defaults)
-    for f in defaults.__dataclass_fields__:
-        np.testing.assert_allclose(getattr(back, f), getattr(defaults, f), rtol=1e-12)
+    for f, value in flat_fields(defaults).items():
+        np.testing.assert_allclose(flat_fields(back)[f], value, rtol=1e-12)
     z = np.random.default_rng(0).normal(scale=30.0, size=space.dim)
     g = np.asarray(gains_from_z(space, jnp.asarray(z)))
     assert np.all(g >= space.lo) and np.all(g <= space.hi) and np.all(g > 0)
