@@ -13,9 +13,10 @@ divergence flag and time, and per task:
   1e4 N/m, the plane's stiffness: a force error counted as the depth error that produces it).
   Besides it, in the units a force-control study uses: the hold-phase force ISE ``ISE_f``
   (N^2 s), the RMS normal-force error over the hold ``sqrt(ISE_f / T_hold)`` (N; ``T_hold`` the
-  time of the steps with t >= 10 s) and the RMS tangential error ``sqrt((ISE_x + ISE_y) / T)``
-  (m, whole run). No max force error is reported: at the end of the approach the end-effector
-  reaches the plane with f_n ~ 0, so max |200 N - f_n| is about 200 N for every member.
+  time of the steps with t >= 10 s), the max normal-force error over the hold (N) and the RMS
+  tangential error ``sqrt((ISE_x + ISE_y) / T)`` (m, whole run). Both force errors cover the
+  whole hold, the force transient after the approach included: they are not steady-state
+  errors.
 
 Summary per controller (``summary.json``, ``report.md``), over the members that did not diverge
 (a diverged member is frozen at its last valid state, so its ISE is truncated and would flatter
@@ -163,6 +164,7 @@ def member_columns(result: dict, name: str) -> dict:
         col["ise_f_n_hold"] = np.asarray(m["ise"][:, 3], np.float64)
         col["rms_force_error_hold"] = np.sqrt(col["ise_f_n_hold"] / hold) if hold > 0 \
             else np.full(col["index"].shape, np.nan)
+        col["max_force_error_hold"] = np.asarray(m["max_abs_error"][:, 3], np.float64)
         col["rms_tangential_error"] = np.sqrt(m["ise"][:, :2].sum(axis=1)
                                               / (config.n_steps * dt))
     col.update({
@@ -194,6 +196,7 @@ def ise_units(task) -> dict:
                          "that produces it",
             "ise_f_n_hold": "N^2 s, normal-force error 200 N - f_n over the hold (t >= 10 s)",
             "rms_force_error_hold": "N, sqrt(ise_f_n_hold / hold_time_s)",
+            "max_force_error_hold": "N, max |200 N - f_n| over the hold",
             "rms_tangential_error": "m, sqrt((ISE_x + ISE_y) / duration)",
         })
     return units
@@ -204,8 +207,8 @@ def _described(task) -> tuple:
     if task.name == "joint":
         return "ise_total", "ise_joints", "rms_effort_total"
     if task.name == "force":
-        return ("ise_total", "ise_f_n_hold", "rms_force_error_hold", "rms_tangential_error",
-                "rms_effort_total")
+        return ("ise_total", "ise_f_n_hold", "rms_force_error_hold", "max_force_error_hold",
+                "rms_tangential_error", "rms_effort_total")
     return "ise_total", "rms_effort_total"
 
 
@@ -355,8 +358,18 @@ def _markdown(s: dict, figures: list) -> str:
             f"during the approach (t < {FORCE_TASK_APPROACH:g} s), and the normal-force error "
             f"200 N - f_n over the hold (t >= {FORCE_TASK_APPROACH:g} s, {s['hold_time_s']:g} s "
             "here). The total ISE is **weighted**: " + s["units"]["ise_total"] + ". The force "
-            "table below gives the force error in N: the hold-phase ISE_f (N^2 s) and the RMS "
-            "force error sqrt(ISE_f / hold time).",
+            "table below gives the force error in N: the hold-phase ISE_f (N^2 s), the RMS "
+            "force error sqrt(ISE_f / hold time) and the max force error over the hold; both "
+            "errors include the force transient after the approach: they are not steady-state "
+            "errors.",
+            "",
+        ]
+    if task.name == "triangle":
+        lines += [
+            "The error is the end-effector position only: a drift of the redundant coordinates "
+            "(the plain J^T mapping's roll, Fig. 4.2) does not enter the ISE; it shows as a "
+            f"divergence (an entry of zeta or xi beyond {cfg['max_abs']:g}) or in the RMS "
+            "effort.",
             "",
         ]
     lines += [
@@ -377,13 +390,16 @@ def _markdown(s: dict, figures: list) -> str:
                          f"{f['members']} [{lo:.3f}, {hi:.3f}] |")
     if task.name == "force":
         lines += ["", "| controller | mean ISE_f (N^2 s) | P95 ISE_f | mean RMS force error (N) | "
-                  "P50 | P95 | max | mean RMS tangential error (m) | P95 |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "P50 | P95 | max | max force error P50 (N) | P95 | "
+                  "mean RMS tangential error (m) | P95 |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, c in s["controllers"].items():
             i, r, t = c["ise_f_n_hold"], c["rms_force_error_hold"], c["rms_tangential_error"]
+            x = c["max_force_error_hold"]
             if i["n"]:
                 lines.append(f"| {name} | {i['mean']:.4g} | {i['p95']:.4g} | {r['mean']:.4g} | "
                              f"{r['p50']:.4g} | {r['p95']:.4g} | {r['max']:.4g} | "
+                             f"{x['p50']:.4g} | {x['p95']:.4g} | "
                              f"{t['mean']:.3g} | {t['p95']:.3g} |")
     for name, c in s["controllers"].items():
         if "worst_member" in c:

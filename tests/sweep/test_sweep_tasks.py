@@ -135,6 +135,7 @@ def test_triangle_report_uses_the_task_coordinates(tmp_path, triangle):
     report = (tmp_path / "report.md").read_text()
     assert report.startswith("# Monte Carlo sweep of the triangle task")
     assert "total ISE (m^2 s)" in report and TASKS["triangle"].title in report
+    assert "The error is the end-effector position only" in report
 
 
 def test_force_report_gives_the_force_error_in_newtons(tmp_path):
@@ -155,6 +156,7 @@ def test_force_report_gives_the_force_error_in_newtons(tmp_path):
               "timing": {}}
     col = member_columns(result, "FC")
     np.testing.assert_allclose(col["rms_force_error_hold"], [2.0, 3.0, 5.0], rtol=1e-12)
+    np.testing.assert_array_equal(col["max_force_error_hold"], ise[:, 3])  # from max |e|
     np.testing.assert_allclose(col["ise_total"], ise[:, :3].sum(1) + ise[:, 3] / 1e8,
                                rtol=1e-12)
     np.testing.assert_allclose(col["rms_tangential_error"],
@@ -165,7 +167,7 @@ def test_force_report_gives_the_force_error_in_newtons(tmp_path):
     assert summary["units"]["ise_f_n_hold"].startswith("N^2 s")
     write_sweep_report(result, summary, tmp_path)
     header = (tmp_path / "members.csv").read_text().splitlines()[0].split(",")
-    assert "ise_f_n_hold" in header and "rms_force_error_hold" in header
+    assert {"ise_f_n_hold", "rms_force_error_hold", "max_force_error_hold"} <= set(header)
     report = (tmp_path / "report.md").read_text()
     assert "**weighted**" in report and "mean RMS force error (N)" in report
     assert "| FC | 25.33 | 46.8 | 3.333 |" in report  # mean and P95 of ISE_f, mean RMS force
