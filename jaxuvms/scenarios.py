@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -99,13 +100,19 @@ class Task:
         return task_initial_zeta(self.initial_q, dtype)
 
     def contact_params(self, dtype=None):
-        return None if self.contact is None else plane_contact(dtype=dtype)
+        """The task's contact plane (validated), or None; also inside a trace (jit/vmap)."""
+        if self.contact is None:
+            return None
+        with jax.ensure_compile_time_eval():  # constants, not tracers, for the validation
+            return plane_contact(dtype=dtype)
 
     def total_weights(self) -> np.ndarray:
         return np.ones(self.n_errors) if self.weights is None else np.asarray(self.weights)
 
     def total_ise(self, ise):
         """Weighted sum of the per-entry ISE over the last axis (NumPy or JAX)."""
+        if self.weights is None:
+            return ise.sum(-1)
         w = self.total_weights()
         if isinstance(ise, np.ndarray):
             return ise @ w

@@ -76,3 +76,12 @@ def test_force_run_metrics_have_four_entries_and_follow_the_error():
     e = np.asarray(res.zeta_d - res.y)
     np.testing.assert_allclose(np.asarray(res.metrics.ise[:3]), (e**2).sum(0) * 1e-3,
                                rtol=1e-10, atol=1e-20)
+
+
+def test_force_run_under_jit():
+    task = TASKS["force"]
+    plant = scenario_plant("matched", jnp.float64)
+    fc = ALL_CONTROLLERS["FC"]
+    s0 = State(task.initial_zeta(jnp.float64), jnp.zeros(9))
+    run = jax.jit(lambda p: task.run(fc, p, plant, plant, s0, 4, 1e-3).metrics.ise)
+    assert run(fc.default_params(jnp.float64)).shape == (4,)
