@@ -63,9 +63,11 @@ parameters passed in) with ``checkpoint=True`` (``closed_loop``'s two-level chec
 
 Default horizons (``CONTROLLER_DEFAULTS``): NN and DL 1 s of the joint task; TS 5 s of the
 triangle (half of its first side); FC 15 s of the force task, so that the approach (10 s;
-contact near 9.3 s) is followed by about 5 s of pressing. The default iteration counts are
-sized from the measured cost of one forward and one gradient evaluation so that a default run
-of one controller takes about ``DEFAULT_RUN_TIMES`` on an idle 2-core machine.
+contact near 9.3 s) is followed by about 5 s of pressing. TS's and FC's default iteration
+counts (16, 4) are sized from the measured cost of one forward and one gradient evaluation on
+8 members (TS: 4.4 s and 20.7 s, compiles 94 s and 240 s; FC: 5.4 s and 49 s, compiles 19 s
+and 193 s; 2 shared cores at load 2-5) so that a default run of either takes about 15 minutes
+on an idle 2-core machine (``DEFAULT_RUN_TIMES``).
 
 Optimisers, both on the same loss, ensemble and ``z``:
 
@@ -131,7 +133,12 @@ CONTROLLER_DEFAULTS = {
     "TS": {"duration": 5.0, "iterations": 16},
     "FC": {"duration": 15.0, "iterations": 4},
 }
-DEFAULT_RUN_TIMES = "TS 15 min, FC 15 min (NN 47 min, DL 11 min: benchmarks/README.md)"
+# from the runs of 2026-12-16 (2 shared cores, load 2-5, so upper bounds for an idle machine):
+# TS default run 19.5 min wall (764 s user CPU); FC 2-iteration run 11.7 min, i.e. ~500 s fixed
+# (compiles, cost measurement, held-out runs) + ~100 s per iteration (gradient 49 s + CMA-ES's
+# equal share), so 4 iterations ~15 min
+DEFAULT_RUN_TIMES = ("TS 15 min (19.5 min measured at load 3-5), FC 15 min (estimated from a "
+                     "2-iteration run, 11.7 min)")
 DIVERGED_PENALTY = 10.0  # default losses charged to a diverged member
 HELD_OUT_OFFSET = 1_000_000  # held-out members: indices HELD_OUT_OFFSET + arange(n)
 FORMAT = "jaxuvms-tune-state/1"
