@@ -118,13 +118,17 @@ class Task:
             return ise @ w
         return ise @ jnp.asarray(w, ise.dtype)
 
-    def run(self, controller, ctrl_params, nominal, plant, state0, n_steps, dt, **kwargs):
-        """``closed_loop`` on this task (``decimation``, ``checkpoint``, ... pass through)."""
-        dtype = state0.zeta.dtype
+    def run(self, controller, ctrl_params, nominal, plant, state0, n_steps, dt,
+            contact_params=None, **kwargs):
+        """``closed_loop`` on this task (``decimation``, ``checkpoint``, ... pass through).
+
+        ``contact_params`` default to the task's plane (``contact_params``); pass them to vary
+        or differentiate the plane, or to build them once outside a loop."""
+        if contact_params is None:
+            contact_params = self.contact_params(state0.zeta.dtype)
         return closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt,
                            self.reference, output=self.output, contact=self.contact,
-                           contact_params=self.contact_params(dtype), error=self.error,
-                           **kwargs)
+                           contact_params=contact_params, error=self.error, **kwargs)
 
     def check_controllers(self, names) -> tuple:
         names = tuple(names)

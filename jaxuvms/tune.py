@@ -58,8 +58,9 @@ ensemble-mean RMS effort of coordinate c divided by that of the default gains,
 ``effort_weight * sum_c max(0, r_c - (1 - effort_margin))`` is added (c: the nine joint-space
 inputs tau, on every task), so tuned gains do not buy their ISE with torque. DL is tuned with
 ``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated with ``sign`` restored; TS and FC are trained
-and evaluated as themselves. Rollouts are ``task_rollout`` (``task.run`` with the plane's
-parameters passed in) with ``checkpoint=True`` (``closed_loop``'s two-level checkpointing).
+and evaluated as themselves. Rollouts are ``task.run`` (the plane's parameters built once and
+passed in, so they are arguments of the compiled loss) with ``checkpoint=True``
+(``closed_loop``'s two-level checkpointing).
 
 Default horizons (``CONTROLLER_DEFAULTS``): NN and DL 1 s of the joint task; TS 5 s of the
 triangle (half of its first side); FC 15 s of the force task, so that the approach (10 s;
@@ -101,13 +102,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import (
-    ALL_CONTROLLERS,
-    closed_loop,
-    joint_task,
-    nominal_model,
-    scenario_plant,
-)
+from jaxuvms.control import ALL_CONTROLLERS, joint_task, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields, with_fields
 from jaxuvms.dynamics import DEFAULT_DT, mass_matrix
 from jaxuvms.scenarios import TASKS
@@ -324,24 +319,13 @@ class Problem(NamedTuple):
     contact: object = None  # the task's contact parameters (force task's plane), or None
 
 
-def task_rollout(task, controller, params, nominal, plant, state0, n_steps, dt, contact,
-                 **kwargs):
-    """``task.run`` with the contact parameters given (``contact``, from
-    ``task.contact_params(dtype)`` evaluated outside any trace): ``Task.run`` builds them
-    itself, and inside ``jax.jit`` the NumPy validation of the force task's plane
-    (``dynamics.contact.validate_contact``) refuses the traced constants."""
-    return closed_loop(controller, params, nominal, plant, state0, n_steps, dt, task.reference,
-                       output=task.output, contact=task.contact, contact_params=contact,
-                       error=task.error, **kwargs)
-
-
 def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation):
     """Per member: the task's weighted total ISE (extrapolated if frozen), RMS effort (9,),
     diverged."""
     nominal, plant, state0, contact = problem_parts
-    res = jax.vmap(lambda p, s: task_rollout(task, controller, params, nominal, p, s, n_steps,
-                                             dt, contact, decimation=decimation,
-                                             checkpoint=True))(plant, state0)
+    res = jax.vmap(lambda p, s: task.run(controller, params, nominal, p, s, n_steps, dt,
+                                         contact_params=contact, decimation=decimation,
+                                         checkpoint=True))(plant, state0)
     n_valid = jnp.maximum(res.diverged_step, 1).astype(res.metrics.ise.dtype)
     ise = task.total_ise(res.metrics.ise) * (n_steps / n_valid)
     return ise, res.metrics.rms_effort, res.diverged
@@ -606,8 +590,8 @@ def best_adam_iterate(adam: dict) -> np.ndarray:
 def _evaluator(controller_name: str, task_name: str, n_steps: int, decimation: int):
     """One jitted held-out rollout per controller, task and horizon (compiled once, reused)."""
     task = TASKS[task_name]
-    return jax.jit(lambda p, nominal, pl, s0, dt, contact: jax.vmap(lambda a, b: task_rollout(
-        task, ALL_CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, contact,
+    return jax.jit(lambda p, nominal, pl, s0, dt, contact: jax.vmap(lambda a, b: task.run(
+        ALL_CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, contact_params=contact,
         decimation=decimation))(pl, s0))
 
 
