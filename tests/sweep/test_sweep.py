@@ -173,12 +173,16 @@ def test_cli_sweep_writes_the_report(tmp_path, batch8):
     (["--members", "0"], "members: must be"),
     (["--spec", "/nonexistent/spec.toml"], "No such file"),
     (["--controller", "XX"], "invalid choice"),
+    (["--task", "force", "--controller", "TS"], "controllers: the force task takes"),
+    (["--task", "triangle", "--dt", "0.005"], "dt: must be in (0, 0.002]"),
+    (["--task", "plane"], "invalid choice"),
 ])
 def test_cli_sweep_rejects_bad_arguments(tmp_path, argv, message):
     proc = subprocess.run([sys.executable, "-m", "jaxuvms", "sweep", "--out",
                            str(tmp_path / "x"), *argv], capture_output=True, text=True)
     assert proc.returncode == 2
     assert message in proc.stderr
+    assert not (tmp_path / "x").exists()  # refused before anything is written
 
 
 @pytest.mark.slow

@@ -7,8 +7,6 @@ Short horizons (0.2-0.3 s, the approach phase of the force task), <= 4 members; 
 are compiled (triangle batch of 2 and single member, force batches of 4 and 1)."""
 
 import json
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -171,19 +169,6 @@ def test_force_report_gives_the_force_error_in_newtons(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "**weighted**" in report and "mean RMS force error (N)" in report
     assert "| FC | 25.33 | 46.8 | 3.333 |" in report  # mean and P95 of ISE_f, mean RMS force
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--task", "force", "--controller", "TS"], "controllers: the force task takes"),
-    (["--task", "triangle", "--dt", "0.005"], "dt: must be in (0, 0.002]"),
-    (["--task", "plane"], "invalid choice"),
-])
-def test_cli_sweep_checks_the_controller_against_the_task(tmp_path, argv, message):
-    proc = subprocess.run([sys.executable, "-m", "jaxuvms", "sweep", "--out",
-                           str(tmp_path / "x"), *argv], capture_output=True, text=True)
-    assert proc.returncode == 2
-    assert message in proc.stderr
-    assert not (tmp_path / "x").exists()
 
 
 def test_cli_force_sweep_takes_fc_gains(tmp_path, force4, capsys):
