@@ -13,7 +13,7 @@ assumes): it does not know the sampled truth. Only the in-loop metrics are kept 
 max |e|, per entry of the task's error; RMS effort per input; divergence flag and step), so
 memory per member is constant in the horizon.
 
-Engine. Members run in chunks of ``chunk``; each chunk is one ``vmap`` of the (jitted) closed
+Engine. Members run in chunks of ``chunk``; each chunk is one jitted ``vmap`` of the closed
 loop, its member axis sharded over all local devices (``jax.sharding.Mesh`` with one axis,
 ``NamedSharding(mesh, P("members"))``; gains and nominal model replicated). The last chunk is
 padded (copies of its last member, dropped afterwards), so every chunk has one shape and one
@@ -246,20 +246,14 @@ def _load_chunk(path: Path, indices: np.ndarray) -> dict:
 
 @functools.lru_cache(maxsize=None)
 def _chunk_function(task, controller, n_steps: int, method: str):
-    """``task.run`` vmapped over (plant, state0); metrics only (decimation n_steps).
-
-    No jit around the vmap: ``closed_loop`` is jitted itself (one compile per shape, cached),
-    and under an outer jit the constants of the force task's plane (``Task.contact_params``)
-    would be tracers, which its NumPy validation (``dynamics.contact.validate_contact``)
-    refuses.
-    """
+    """jit of ``task.run`` vmapped over (plant, state0); metrics only (decimation n_steps)."""
 
     def member(ctrl_params, nominal, p, s, dt, max_abs):
         res = task.run(controller, ctrl_params, nominal, p, s, n_steps, dt,
                        decimation=n_steps, max_abs=max_abs, method=method)
         return res.metrics, res.diverged, res.diverged_step
 
-    return jax.vmap(member, in_axes=(None, None, 0, 0, None, None))
+    return jax.jit(jax.vmap(member, in_axes=(None, None, 0, 0, None, None)))
 
 
 def _pad(tree, size: int):
