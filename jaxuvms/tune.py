@@ -196,9 +196,11 @@ def gain_space(name: str, nominal, dt=DEFAULT_DT) -> GainSpace:
 
 
 def gains_from_z(space: GainSpace, z):
-    """Flat gains (d,) = exp(log lo + (log hi - log lo) sigmoid(z))."""
+    """Flat gains (d,) = exp(log lo + (log hi - log lo) sigmoid(z)), clipped to [lo, hi] (at a
+    saturated sigmoid ``exp(log hi)`` can round one ulp above ``hi``)."""
     lo, hi = jnp.asarray(np.log(space.lo), z.dtype), jnp.asarray(np.log(space.hi), z.dtype)
-    return jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(z))
+    g = jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(z))
+    return jnp.clip(g, jnp.asarray(space.lo, z.dtype), jnp.asarray(space.hi, z.dtype))
 
 
 def z_from_gains(space: GainSpace, gains) -> np.ndarray:

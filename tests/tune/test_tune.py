@@ -63,9 +63,7 @@ def test_parameterisation_round_trip_and_bounds(name):
         np.testing.assert_allclose(flat_fields(back)[f], value, rtol=1e-12)
     z = np.random.default_rng(0).normal(scale=30.0, size=space.dim)
     g = np.asarray(gains_from_z(space, jnp.asarray(z)))
-    tol = 1e-12  # exp(log hi) may round one ulp above hi
-    assert np.all(g >= space.lo * (1 - tol)) and np.all(g <= space.hi * (1 + tol))
-    assert np.all(g > 0)
+    assert np.all(g >= space.lo) and np.all(g <= space.hi) and np.all(g > 0)
     np.testing.assert_allclose(z_from_gains(space, gains_from_z(space, jnp.asarray(z0))), z0,
                                atol=1e-9)
     with pytest.raises(ValueError, match="inside the box"):
