@@ -143,6 +143,30 @@ def mass_matrix_and_bias(params: UVMSParams, zeta, xi):
     return mass, _generalized(jac, wrench)
 
 
+def generalized_torque(params: UVMSParams, zeta, xi, y, a):
+    """``M a + C(zeta, xi) y + D + G + H_c`` (9,) without forming M or C: per body
+    ``M_i (J_i a + J_i_dot y) + C_RB(nu_i) u_i + C_A(nu_r,i) (u_i - nu_c,i) + M_A,i (w_i x v_c,i,
+    0) + d_i + g_i`` with ``u_i = J_i y``, mapped by ``J_i^T`` (the definitions of the module
+    docstring, matrix-vector products only). ``y = xi`` gives ``inverse_dynamics``."""
+    jac, jac_dot, rotations, nu, nu_c = _body_state(params, zeta, xi)
+    m_rb = _rigid_inertia(params)
+    m_a = params.added_mass
+    u = jnp.einsum("bkj,j->bk", jac, y)
+    alpha = jnp.einsum("bkj,j->bk", jac, a) + jnp.einsum("bkj,j->bk", jac_dot, y)
+    w_cross_vc = jnp.concatenate(
+        [jnp.cross(nu[:, 3:], nu_c[:, :3]), jnp.zeros_like(nu_c[:, 3:])], axis=-1
+    )
+    wrench = (
+        jnp.einsum("bkl,bl->bk", m_rb + m_a, alpha)
+        + jnp.einsum("bkl,bl->bk", coriolis_from_inertia(m_rb, nu), u)
+        + jnp.einsum("bkl,bl->bk", coriolis_from_inertia(m_a, nu - nu_c), u - nu_c)
+        + jnp.einsum("bkl,bl->bk", m_a, w_cross_vc)
+        + _damping_wrenches(params, nu - nu_c)
+        + hydro.restoring_wrenches(params, rotations)
+    )
+    return _generalized(jac, wrench)
+
+
 def bias_forces(params: UVMSParams, zeta, xi):
     """``h(zeta, xi) = C xi + D + G + H_c`` (9,): everything but ``M xi_dot`` in (2.38)."""
     return mass_matrix_and_bias(params, zeta, xi)[1]

@@ -118,25 +118,29 @@ def _nominal_torque(p: UVMSParams, zeta, xi, y, a):
 
     ``y = xi`` gives ``dynamics.inverse_dynamics(p, zeta, xi, a)``; the laws of Chapter 3 use
     it with their commanded acceleration ``a`` and ``y = xi`` (3.33) or ``xi + s_n`` (3.65).
-    Derivatives come from the Jacobian reference path, as the plant's (``recursive``): reverse
-    mode through the scalar form compiled 2x slower and ran 1.9x slower in a closed-loop
-    gradient (benchmarks/README.md).
+    Derivatives come from the Jacobian path in matrix-vector form
+    (``dynamics.generalized_torque``), as the plant's (``recursive``); tangents that are
+    symbolic zeros (the nominal model's parameters while gains are tuned) cost nothing. At
+    8 members that gradient ran 3x faster than through the Jacobian path forming M and C,
+    and 1.5x faster than reverse mode through the scalar form, which compiles 4x longer
+    (benchmarks/README.md).
     """
     e = rc.entries
     return jnp.stack(_torque(p, e(zeta), e(xi), e(y), e(a)), -1)
 
 
 def _reference_torque(p: UVMSParams, zeta, xi, y, a):
-    """The same torque on the Jacobian path (``dynamics``), for the derivatives."""
+    """The same torque on the Jacobian path, for the derivatives."""
     from jaxuvms.dynamics import dynamics as ref
 
-    return (ref.mass_matrix(p, zeta) @ a + ref.coriolis_matrix(p, zeta, xi) @ y
-            + ref.damping(p, zeta, xi) + ref.restoring(p, zeta) + ref.current_forces(p, zeta, xi))
+    return ref.generalized_torque(p, zeta, xi, y, a)
 
 
-@_nominal_torque.defjvp
 def _nominal_torque_jvp(primals, tangents):
-    return _nominal_torque(*primals), jax.jvp(_reference_torque, primals, tangents)[1]
+    return _nominal_torque(*primals), rc.jvp_of_perturbed(_reference_torque, primals, tangents)
+
+
+_nominal_torque.defjvp(_nominal_torque_jvp, symbolic_zeros=True)
 
 
 nominal_torque = jax.jit(_nominal_torque)

@@ -17,8 +17,10 @@ does it, written as straight scalar arithmetic on Python tuples of JAX scalars:
 Why scalars: under ``vmap`` every scalar becomes one array over the batch and the whole
 step is elementwise arithmetic that XLA fuses into loops, instead of many small 6x6 and 9x9
 contractions per member (SPEC section 9); six stages are stored once each (``_materialize``)
-so that XLA does not recompute them in every consumer. Derivatives are taken through the
-reference path (``_xi_dot`` is a ``custom_jvp``). benchmarks/README.md has the measurements.
+so that XLA does not recompute them in every consumer. Derivatives: ``_xi_dot`` is a
+``custom_jvp`` with the analytical rule of forward dynamics, ``M^-1 (d tau - dID)``, where
+``dID`` is forward mode through the reference path's inverse dynamics in matrix-vector form
+(``dynamics.generalized_torque``). benchmarks/README.md has the measurements.
 Structural zeros (joint axes along local z and y,
 the drag's axial component, the irrotational current) are skipped, parameter values are not
 assumed: every field stays batchable and differentiable. Inertias are used through their lower
@@ -30,10 +32,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
 from jaxuvms.dynamics.params import UVMSParams
-from jaxuvms.dynamics.spatial import cholesky_solve, cholesky_solve_entries
+from jaxuvms.dynamics.spatial import cholesky_factor_entries, cholesky_solve_factored
 
 def _materialize(x, one):
     """Divide every scalar of the pytree ``x`` by ``one`` (a runtime 1, see ``derivative``).
@@ -381,36 +384,85 @@ def derivative(p: UVMSParams, zeta, xi, tau, f_ee=None):
                                                    [] if f_ee is None else list(f_ee))
 
 
+def _xi_dot_and_factor(p: UVMSParams, zeta, xi, tau, f_ee):
+    """xi_dot (list of 9) by CRBA + RNEA, and the Cholesky factor of M it solved with."""
+    one = _runtime_one(zeta)
+    sin, cos = _materialize(trig(zeta), one)
+    low, bias = _mass_and_bias(p, zeta, xi, sin, cos, one, f_ee or None)
+    factor = cholesky_factor_entries(lambda r, c: low[r][c], 9)
+    return cholesky_solve_factored(factor, [tau[k] - bias[k] for k in range(9)]), factor
+
+
 @jax.custom_jvp
 def _xi_dot(p: UVMSParams, zeta, xi, tau, f_ee):
     """xi_dot (list of 9) by CRBA + RNEA; ``f_ee`` a list of 3 scalars or ``[]``.
 
-    Derivatives (``_xi_dot_jvp``) are those of the reference Jacobian path, which equals this
-    one to rounding: differentiating the scalar form itself makes XLA compile for many minutes
-    (the transposed graph of thousands of scalars), the Jacobian path compiles in seconds.
+    Derivatives: ``_xi_dot_jvp``, the analytical rule of forward dynamics.
     """
-    one = _runtime_one(zeta)
-    sin, cos = _materialize(trig(zeta), one)
-    low, bias = _mass_and_bias(p, zeta, xi, sin, cos, one, f_ee or None)
-    rhs = [tau[k] - bias[k] for k in range(9)]
-    return cholesky_solve_entries(lambda r, c: low[r][c], rhs)
+    return _xi_dot_and_factor(p, zeta, xi, tau, f_ee)[0]
 
 
-def _reference_xi_dot(p: UVMSParams, zeta, xi, tau, f_ee):
-    """``dynamics.forward_dynamics`` by the Jacobian path, on lists (for ``_xi_dot_jvp``)."""
+def jvp_of_perturbed(fn, primals, tangents):
+    """``jax.jvp(fn, primals, tangents)[1]`` over only the arguments whose tangents are not
+    all symbolic zeros (a ``custom_jvp`` rule registered with ``symbolic_zeros=True``); the
+    others are held constant, so no work is spent on their zero tangents. Zero leaves of a
+    perturbed argument are made dense. ``None`` when nothing is perturbed."""
+    def is_zero(t):
+        return isinstance(t, SymbolicZero)
+
+    live = [i for i, t in enumerate(tangents)
+            if not all(map(is_zero, jax.tree_util.tree_leaves(t, is_leaf=is_zero)))]
+    if not live:
+        return None
+
+    def restricted(*args):
+        full = list(primals)
+        for i, a in zip(live, args):
+            full[i] = a
+        return fn(*full)
+
+    dense = [jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype) if is_zero(t) else t,
+                                    tangents[i], is_leaf=is_zero) for i in live]
+    return jax.jvp(restricted, tuple(primals[i] for i in live), tuple(dense))[1]
+
+
+def _inverse_dynamics(p: UVMSParams, zeta, xi, acc, f_ee):
+    """``M acc + h - J_e^T f_ee`` (2.38) by the Jacobian path (``dynamics``), on lists."""
     from jaxuvms.dynamics import dynamics  # the reference; it imports this module
 
-    zeta, xi, tau = (jnp.stack(v, -1) for v in (zeta, xi, tau))
-    mass, bias = dynamics.mass_matrix_and_bias(p, zeta, xi)
-    rhs = tau - bias
+    zeta, xi, acc = (jnp.stack(v, -1) for v in (zeta, xi, acc))
+    tau = dynamics.generalized_torque(p, zeta, xi, xi, acc)
     if f_ee:
-        rhs = rhs + dynamics.end_effector_force(p, zeta, jnp.stack(f_ee, -1))
-    return entries(cholesky_solve(mass, rhs))
+        tau = tau - dynamics.end_effector_force(p, zeta, jnp.stack(f_ee, -1))
+    return entries(tau)
 
 
-@_xi_dot.defjvp
 def _xi_dot_jvp(primals, tangents):
-    return _xi_dot(*primals), jax.jvp(_reference_xi_dot, primals, tangents)[1]
+    """Analytical derivative of forward dynamics (as Carpentier and Mansard, RSS 2018, derive
+    it for rigid bodies): differentiating ``ID(zeta, xi, xi_dot) = tau``, (2.38) with
+    ``ID = M a + h - J_e^T f_ee``, gives
+
+        d xi_dot = M^-1 (d tau - dID),   dID the derivative of ID at fixed ``a = xi_dot``,
+
+    solved with the Cholesky factor of the primal solve. ``dID`` is forward mode through
+    ``dynamics.generalized_torque`` (body Jacobians, matrix-vector products), never through
+    M, its factorisation or the scalar form: at 8 members that made a plant-step gradient
+    1.8x faster than differentiating the Jacobian path's ``cholesky_solve(M, tau - h)``
+    (benchmarks/README.md). Tangents that are symbolic zeros (the plant's parameters while
+    gains are tuned) cost nothing.
+    """
+    p, zeta, xi, tau, f_ee = primals
+    dtau = tangents[3]
+    acc, factor = _xi_dot_and_factor(p, zeta, xi, tau, f_ee)
+    d_id = jvp_of_perturbed(lambda q, z, x, f: _inverse_dynamics(q, z, x, acc, f),
+                            (p, zeta, xi, f_ee), tangents[:3] + tangents[4:])
+    rhs = [jnp.zeros_like(a) if isinstance(t, SymbolicZero) else t for a, t in zip(acc, dtau)]
+    if d_id is not None:
+        rhs = [r - d for r, d in zip(rhs, d_id)]
+    return acc, cholesky_solve_factored(factor, rhs)
+
+
+_xi_dot.defjvp(_xi_dot_jvp, symbolic_zeros=True)
 
 
 @jax.jit

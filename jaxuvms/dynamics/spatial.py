@@ -101,10 +101,10 @@ def cholesky_solve(matrix, rhs):
     return jnp.stack(x, axis=-1)
 
 
-def cholesky_solve_entries(lower, rhs):
-    """``cholesky_solve`` on scalars: ``lower(i, j)`` (i >= j) gives the matrix entries,
-    ``rhs`` is a list of n scalars; returns the solution as a list of n scalars."""
-    n = len(rhs)
+def cholesky_factor_entries(lower, n):
+    """Cholesky factor of an n x n matrix on scalars: ``lower(i, j)`` (i >= j) gives the
+    entries; returns ``(low, inv_diag)``, the strictly lower entries ``low[i][j]`` (i > j)
+    and the reciprocals of the diagonal, the form ``cholesky_solve_factored`` takes."""
     low = [[None] * n for _ in range(n)]
     inv_diag = [None] * n
     for j in range(n):
@@ -118,6 +118,14 @@ def cholesky_solve_entries(lower, rhs):
             for k in range(j):
                 s = s - low[i][k] * low[j][k]
             low[i][j] = s * inv_diag[j]
+    return low, inv_diag
+
+
+def cholesky_solve_factored(factor, rhs):
+    """The two triangular solves with ``factor = cholesky_factor_entries(...)``: linear in
+    the list ``rhs`` of n scalars (so it transposes for reverse mode); returns a list."""
+    low, inv_diag = factor
+    n = len(rhs)
     y = [None] * n
     for i in range(n):
         s = rhs[i]
@@ -131,3 +139,9 @@ def cholesky_solve_entries(lower, rhs):
             s = s - low[k][i] * x[k]
         x[i] = s * inv_diag[i]
     return x
+
+
+def cholesky_solve_entries(lower, rhs):
+    """``cholesky_solve`` on scalars: ``lower(i, j)`` (i >= j) gives the matrix entries,
+    ``rhs`` is a list of n scalars; returns the solution as a list of n scalars."""
+    return cholesky_solve_factored(cholesky_factor_entries(lower, len(rhs)), rhs)

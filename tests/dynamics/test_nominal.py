@@ -18,7 +18,7 @@ from jaxuvms.dynamics import (
     velocity_transform,
 )
 from jaxuvms.dynamics import nominal, recursive
-from jaxuvms.dynamics.dynamics import current_forces
+from jaxuvms.dynamics.dynamics import current_forces, generalized_torque
 from tests.conftest import random_state
 from tests.dynamics.test_recursive import _general_params
 
@@ -45,6 +45,14 @@ def test_nominal_torque_matches_jacobian_path(rng):
     for _ in range(4):
         zeta, xi, y, a = _case(rng)
         _close(nominal.nominal_torque(p, zeta, xi, y, a), _reference_torque(p, zeta, xi, y, a))
+
+
+def test_generalized_torque_matches_matrix_form(rng):
+    """``dynamics.generalized_torque`` (matrix-vector form, the derivative rules' path)."""
+    p = _general_params(rng)
+    for _ in range(4):
+        zeta, xi, y, a = _case(rng)
+        _close(generalized_torque(p, zeta, xi, y, a), _reference_torque(p, zeta, xi, y, a))
 
 
 def test_nominal_torque_with_y_xi_is_inverse_dynamics(rng):

@@ -118,8 +118,11 @@ def test_step_gradient_matches_reference_for_every_parameter_field(rng):
     """d(scalar of one step)/d(every UVMSParams field) through both paths (semi-implicit
     Euler: one dynamics evaluation; RK4 gradients are checked on rollouts elsewhere).
 
-    The fast path takes its derivatives from the reference path (``recursive._xi_dot`` is a
-    ``custom_jvp``); this checks that wiring, and that the primal is the fast path's."""
+    The fast path's derivative rule (``recursive._xi_dot_jvp``: M^-1 (d tau - dID)) against
+    autodiff through the reference's Cholesky solve. Inertias and added mass are symmetric
+    (``validate``), so only the symmetric part of their gradients is defined: the reference
+    solve reads M's lower triangle, the rule the full ``M a``, which split a gradient
+    differently between the two triangles."""
     params = _general_params(rng)
     zeta, xi = map(jnp.asarray, random_state(rng, 1.0, 1.0))
     tau = jnp.asarray(rng.normal(size=9) * 20)
@@ -134,6 +137,8 @@ def test_step_gradient_matches_reference_for_every_parameter_field(rng):
     for name in ours.__dataclass_fields__:
         g, r = np.asarray(getattr(ours, name)), np.asarray(getattr(ref, name))
         assert np.all(np.isfinite(g)), name
+        if name in ("inertia", "added_mass"):
+            g, r = (0.5 * (x + np.swapaxes(x, -1, -2)) for x in (g, r))
         np.testing.assert_allclose(g, r, rtol=0, atol=1e-9 * max(1.0, np.abs(r).max()),
                                    err_msg=name)
 
@@ -147,3 +152,24 @@ def test_step_runs_on_leading_batch_axes_and_under_vmap(rng):
     mapped = jax.vmap(lambda z, x, t: step(params, State(z, x), t))(zeta, xi, tau)
     _close(batched.zeta, mapped.zeta)
     _close(batched.xi, mapped.xi)
+
+
+def test_forward_dynamics_derivatives_match_reference(rng):
+    """The rule ``d xi_dot = M^-1 (d tau - dID)`` against forward and reverse mode through the
+    reference's ``cholesky_solve(M, tau + J_e^T f_ee - h)``, in the state, input and force
+    (and with one argument unperturbed: the symbolic-zero branches)."""
+    params = _general_params(rng)
+    zeta, xi = map(jnp.asarray, random_state(rng, 1.0, 1.0))
+    tau = jnp.asarray(rng.normal(size=9) * 20)
+    f_ee = jnp.asarray(rng.normal(size=3) * 10)
+    args = (zeta, xi, tau, f_ee)
+    ours = lambda *a: forward_dynamics(params, *a)  # noqa: E731
+    ref = lambda *a: _reference_xi_dot(params, *a)  # noqa: E731
+    tangents = tuple(jnp.asarray(rng.normal(size=x.shape)) for x in args)
+    _close(jax.jvp(ours, args, tangents)[1], jax.jvp(ref, args, tangents)[1], 1e-10)
+    w = jnp.asarray(rng.normal(size=9))
+    for argnums in ((0, 1, 2, 3), (1,), (2,)):
+        g = jax.grad(lambda *a: w @ ours(*a), argnums)(*args)
+        r = jax.grad(lambda *a: w @ ref(*a), argnums)(*args)
+        for x, y in zip(g, r):
+            _close(x, y, 1e-10)
