@@ -120,10 +120,10 @@ def _nominal_torque(p: UVMSParams, zeta, xi, y, a):
     it with their commanded acceleration ``a`` and ``y = xi`` (3.33) or ``xi + s_n`` (3.65).
     Derivatives come from the Jacobian path in matrix-vector form
     (``dynamics.generalized_torque``), as the plant's (``recursive``); tangents that are
-    symbolic zeros (the nominal model's parameters while gains are tuned) cost nothing. At
-    8 members that gradient ran 3x faster than through the Jacobian path forming M and C,
-    and 1.5x faster than reverse mode through the scalar form, which compiles 4x longer
-    (benchmarks/README.md).
+    symbolic zeros (the nominal model's parameters while gains are tuned) cost nothing. That
+    gradient ran 2.4x faster than through the Jacobian path forming M and C (8 and 256
+    members); reverse mode through the scalar form was as fast at 8 members and 2.4x faster
+    at 256, but compiled 4.5x longer (benchmarks/README.md, "Derivative rules").
     """
     e = rc.entries
     return jnp.stack(_torque(p, e(zeta), e(xi), e(y), e(a)), -1)

@@ -446,9 +446,10 @@ def _xi_dot_jvp(primals, tangents):
 
     solved with the Cholesky factor of the primal solve. ``dID`` is forward mode through
     ``dynamics.generalized_torque`` (body Jacobians, matrix-vector products), never through
-    M, its factorisation or the scalar form: at 8 members that made a plant-step gradient
-    1.8x faster than differentiating the Jacobian path's ``cholesky_solve(M, tau - h)``
-    (benchmarks/README.md). Tangents that are symbolic zeros (the plant's parameters while
+    M, its factorisation or the scalar form: against differentiating the Jacobian path's
+    ``cholesky_solve(M, tau - h)`` that gradient ran 1.4x faster at 8 members, 11% slower at
+    256, and the closed-loop gradient of the tuner 1.56x faster (benchmarks/README.md,
+    "Derivative rules"). Tangents that are symbolic zeros (the plant's parameters while
     gains are tuned) cost nothing.
     """
     p, zeta, xi, tau, f_ee = primals
