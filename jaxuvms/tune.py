@@ -53,10 +53,17 @@ error that produces it). The ensemble loss is its mean (or CVaR at level
 ``cvar``: mean of the worst ``1 - cvar`` fraction), divided by the same loss of the
 dissertation's gains on the training ensemble (so the defaults score 1). A member that diverges
 is frozen by ``closed_loop``; its ISE is extrapolated to the horizon and charged a penalty of
-``DIVERGED_PENALTY`` default losses. Effort constraint (exact penalty): with ``r_c`` the
-ensemble-mean RMS effort of coordinate c divided by that of the default gains,
-``effort_weight * sum_c max(0, r_c - (1 - effort_margin))`` is added (c: the nine joint-space
-inputs tau, on every task), so tuned gains do not buy their ISE with torque. DL is tuned with
+``DIVERGED_PENALTY`` default losses. Effort constraint (``effort_penalty``, an exact penalty
+rounded at its corner): with ``r_c`` the ensemble-mean RMS effort of coordinate c divided by
+that of the default gains and ``x_c = max(0, r_c - (1 - effort_margin))``,
+``effort_weight * sum_c huber(x_c)`` is added (c: the nine joint-space inputs tau, on every
+task), ``huber(x) = x^2 / (2 delta)`` below ``delta = effort_smoothing`` and ``x - delta / 2``
+above, so tuned gains do not buy their ISE with torque. The rounding matters because the
+defaults sit on all nine constraint boundaries: with the plain ``max(0, .)`` the ratios'
+last digits (1 +- 4e-6 between two compilations of the same rollout) decided the start's
+gradient, which was the penalty's slope (norm 57 against the ISE's 0.8 for DL) and threw
+Adam's first steps away from the ISE descent; crossing a boundary later kicked the gradient
+by the full slope again. DL is tuned with
 ``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated with ``sign`` restored; TS and FC are trained
 and evaluated as themselves. Rollouts are ``task.run`` (the plane's parameters built once and
 passed in, so they are arguments of the compiled loss) with ``checkpoint=True``
@@ -249,6 +256,7 @@ class TuneConfig:
     cvar: float = 0.0  # 0: mean ISE; in (0, 1): CVaR at that level
     effort_weight: float = 10.0
     effort_margin: float = 0.0  # penalise effort above (1 - margin) x the defaults'
+    effort_smoothing: float = 0.01  # delta of the penalty's rounded corner (0: exact max)
     cmaes_budget: float | None = None  # rollout equivalents; None: Adam's (equal budget); 0: skip
     cmaes_sigma0: float = 0.5
     seed: int = 0  # CMA-ES seed (the ensemble's seed is the uncertainty spec's)
@@ -283,6 +291,7 @@ class TuneConfig:
             ("cvar", 0 <= self.cvar < 1, "in [0, 1)"),
             ("effort_weight", self.effort_weight >= 0, ">= 0"),
             ("effort_margin", 0 <= self.effort_margin < 1, "in [0, 1)"),
+            ("effort_smoothing", 0 <= self.effort_smoothing < 1, "in [0, 1)"),
             ("cmaes_budget", self.cmaes_budget is None or self.cmaes_budget >= 0,
              "None (equal to Adam's) or >= 0 rollout equivalents"),
             ("cmaes_sigma0", self.cmaes_sigma0 > 0, "> 0"),
@@ -343,6 +352,15 @@ def ensemble_loss(ise, diverged, cvar, ref_loss):
     return jnp.mean(cost)
 
 
+def effort_penalty(ratio, cfg: TuneConfig):
+    """``effort_weight * sum_c huber(max(0, r_c - (1 - effort_margin)))`` (module docstring)."""
+    x = jax.nn.relu(ratio - (1 - cfg.effort_margin))
+    delta = cfg.effort_smoothing
+    if delta > 0:
+        x = jnp.where(x < delta, 0.5 * x * x / delta, x - 0.5 * delta)
+    return cfg.effort_weight * jnp.sum(x)
+
+
 def objective(problem: Problem, z, controller=None):
     """(loss, aux) at z; aux = dict(ise_loss, effort_ratio (9,), diverged fraction)."""
     cfg = problem.config
@@ -355,7 +373,7 @@ def objective(problem: Problem, z, controller=None):
                                           cfg.n_steps, dt, cfg.decimation)
     ise_loss = ensemble_loss(ise, diverged, cfg.cvar, problem.ref_loss)
     ratio = jnp.mean(effort, axis=0) / jnp.asarray(problem.ref_effort, z.dtype)
-    penalty = cfg.effort_weight * jnp.sum(jax.nn.relu(ratio - (1 - cfg.effort_margin)))
+    penalty = effort_penalty(ratio, cfg)
     aux = {"ise_loss": ise_loss, "effort_ratio": ratio,
            "diverged": jnp.mean(diverged.astype(z.dtype))}
     return ise_loss + penalty, aux

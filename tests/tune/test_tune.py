@@ -193,3 +193,25 @@ def test_cvar_loss_is_mean_of_the_worst_members():
     assert float(ensemble_loss(ise, none, 0.5, 2.0)) == pytest.approx(3.0)  # (4 + 8) / 2 / 2
     assert float(ensemble_loss(ise, jnp.array([0, 0, 0, 1], bool), 0.0, 1.0)) == pytest.approx(
         3.75 + 10.0 / 4)
+
+
+def test_effort_penalty_is_smooth_at_the_defaults_and_exact_beyond_its_corner():
+    """Zero value and slope where the defaults sit (every ratio 1, up to rounding), C1 at the
+    corner delta, the exact penalty's slope (effort_weight per coordinate) beyond it."""
+    import jax
+
+    from jaxuvms.tune import effort_penalty
+
+    cfg = TuneConfig(controller="DL", effort_weight=10.0, effort_smoothing=0.01)
+    pen = lambda r: effort_penalty(jnp.asarray(r, jnp.float64), cfg)  # noqa: E731
+    slope = jax.grad(lambda r: pen(jnp.full(9, r)))
+    assert float(pen(np.ones(9))) == 0.0 and float(slope(1.0)) == 0.0
+    assert float(slope(1.0 + 4e-6)) == pytest.approx(9 * 10.0 * 4e-6 / 0.01)  # tiny, not 90
+    assert float(slope(1.0 - 0.2)) == 0.0
+    assert float(slope(1.0 + 0.01 - 1e-12)) == pytest.approx(90.0, rel=1e-8)
+    assert float(slope(1.0 + 0.3)) == pytest.approx(90.0)
+    assert float(pen(np.full(9, 1.3))) == pytest.approx(9 * 10.0 * (0.3 - 0.005))
+    exact = replace(cfg, effort_smoothing=0.0)
+    assert float(effort_penalty(jnp.full(9, 1.3), exact)) == pytest.approx(9 * 10.0 * 0.3)
+    with pytest.raises(ValueError, match="effort_smoothing"):
+        TuneConfig(effort_smoothing=1.0).validate()

@@ -192,8 +192,9 @@ def test_fc_objective_in_contact_matches_task_run(fc_pressed):
     assert np.all(np.asarray(res.f_contact)[:, :, 2] > 0)  # pressing throughout
     ise = np.asarray(res.metrics.ise) @ task.total_weights()
     ratio = np.asarray(res.metrics.rms_effort).mean(axis=0) / problem.ref_effort
+    x, delta = np.maximum(0.0, ratio - 1.0), config.effort_smoothing
     direct = ise.mean() / problem.ref_loss + config.effort_weight * np.sum(
-        np.maximum(0.0, ratio - 1.0))
+        np.where(x < delta, 0.5 * x * x / delta, x - 0.5 * delta))
     assert float(loss) == pytest.approx(direct, rel=1e-10)
     assert float(aux["ise_loss"]) == pytest.approx(ise.mean() / problem.ref_loss, rel=1e-10)
 
