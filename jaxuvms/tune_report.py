@@ -101,7 +101,7 @@ def _markdown(results) -> str:
             + ("mean" if cfg["cvar"] == 0 else f"CVaR({cfg['cvar']:g})")
             + f" total ISE / defaults' + {cfg['effort_weight']:g} x sum_c huber(max(0, RMS "
             f"effort ratio_c - {1 - cfg['effort_margin']:g})), huber rounded below "
-            f"{cfg.get('effort_smoothing', 0.0):g}.",
+            f"{cfg['effort_smoothing']:g}.",
             "",
             f"Cost: forward loss {cost['forward_s']:.3g} s, value and gradient "
             f"{cost['gradient_s']:.3g} s (medians of {cost['repeats']}, same run): one gradient "

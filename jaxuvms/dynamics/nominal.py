@@ -129,15 +129,11 @@ def _nominal_torque(p: UVMSParams, zeta, xi, y, a):
     return jnp.stack(_torque(p, e(zeta), e(xi), e(y), e(a)), -1)
 
 
-def _reference_torque(p: UVMSParams, zeta, xi, y, a):
-    """The same torque on the Jacobian path, for the derivatives."""
-    from jaxuvms.dynamics import dynamics as ref
-
-    return ref.generalized_torque(p, zeta, xi, y, a)
-
-
 def _nominal_torque_jvp(primals, tangents):
-    return _nominal_torque(*primals), rc.jvp_of_perturbed(_reference_torque, primals, tangents)
+    from jaxuvms.dynamics import dynamics as ref  # the Jacobian path; it imports recursive
+
+    return _nominal_torque(*primals), rc.jvp_of_perturbed(ref.generalized_torque, primals,
+                                                          tangents)
 
 
 _nominal_torque.defjvp(_nominal_torque_jvp, symbolic_zeros=True)
