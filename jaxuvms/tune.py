@@ -60,8 +60,8 @@ that of the default gains and ``x_c = max(0, r_c - (1 - effort_margin))``,
 task), ``huber(x) = x^2 / (2 delta)`` below ``delta = effort_smoothing`` and ``x - delta / 2``
 above, so tuned gains do not buy their ISE with torque. The rounding matters because the
 defaults sit on all nine constraint boundaries: with the plain ``max(0, .)`` the ratios'
-last digits (1 +- 4e-6 between two compilations of the same rollout) decided the start's
-gradient, which was the penalty's slope (norm 57 against the ISE's 0.8 for DL) and threw
+last digits (rounding puts some a hair above 1) decided the start's gradient, which was the
+penalty's slope (DL: norm 57 with it, 0.78 with the rounded corner) and threw
 Adam's first steps away from the ISE descent; crossing a boundary later kicked the gradient
 by the full slope again. DL is tuned with
 ``DL_SMOOTH`` (``tanh(s / eps)``) and evaluated with ``sign`` restored; TS and FC are trained
