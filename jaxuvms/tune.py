@@ -77,14 +77,24 @@ counts (16, 4) are sized from the measured cost of one forward and one gradient 
 and 193 s; 2 shared cores at load 2-5) so that a default run of either takes about 15 minutes
 on an idle 2-core machine (``DEFAULT_RUN_TIMES``).
 
-Optimisers, both on the same loss, ensemble and ``z``:
+Optimisers, all on the same loss, ensemble and ``z`` (``methods`` picks the gradient ones):
 
 - ``run_adam``: optax Adam after global-norm clipping, inside ``optax.apply_if_finite`` (a
   non-finite gradient skips the update). Every iteration logs the loss and the gradient norm and
   saves the full state (z, optimiser state, history) to NPZ, so ``resume`` continues
   identically.
+- ``run_lbfgs``: L-BFGS (``jaxuvms.lbfgs``): one gradient per iteration, the step length from
+  an Armijo line search that spends forward evaluations only (1 equivalent each, against 7-14
+  for a gradient). Adam's step is fixed in z units whatever the curvature; at the defaults
+  every effort constraint is active, so along the ISE descent the penalty's curvature
+  (``effort_weight / effort_smoothing``) limits the useful step, and L-BFGS learns that
+  curvature from its pairs. State and history saved every iteration, like Adam's.
 - ``run_cmaes``: CMA-ES (``cma``), starting at the defaults' z with step ``sigma0``; its state
-  (pickled, inside the NPZ) is saved every generation too.
+  (pickled, inside the NPZ) is saved every generation too. Its budget defaults to the largest
+  a gradient method spent.
+
+The tuned gains written out are the best iterate (training loss) of the gradient method with
+the lowest training loss; every method's best is evaluated on the held-out ensemble.
 
 Cost is counted in forward-rollout equivalents: one evaluation of the ensemble loss (all
 members) is 1; one gradient evaluation is ``grad_cost_ratio`` = (time of value-and-gradient) /
@@ -128,12 +138,14 @@ BOX_FACTORS = {  # narrower boxes where factor 4 would leave the Hurwitz region 
     ("TS", "k_p"): 2.0, ("TS", "k_v"): 2.0, ("TS", "k_i"): 2.0,
     ("FC", "motion.k_p"): 2.0, ("FC", "motion.k_v"): 2.0, ("FC", "motion.k_i"): 2.0,
 }
-# per controller: rollout horizon (s) and Adam iterations of a default run (module docstring)
+GRADIENT_METHODS = ("adam", "lbfgs")  # run_adam, run_lbfgs
+# per controller: rollout horizon (s), iterations and gradient methods of a default run (module
+# docstring); TS and FC run Adam only by default, their run times below were measured so
 CONTROLLER_DEFAULTS = {
-    "NN": {"duration": 1.0, "iterations": 20},
-    "DL": {"duration": 1.0, "iterations": 20},
-    "TS": {"duration": 5.0, "iterations": 16},
-    "FC": {"duration": 15.0, "iterations": 4},
+    "NN": {"duration": 1.0, "iterations": 20, "methods": GRADIENT_METHODS},
+    "DL": {"duration": 1.0, "iterations": 20, "methods": GRADIENT_METHODS},
+    "TS": {"duration": 5.0, "iterations": 16, "methods": ("adam",)},
+    "FC": {"duration": 15.0, "iterations": 4, "methods": ("adam",)},
 }
 # from the runs of 2026-12-16 (2 shared cores, load 2-5, so upper bounds for an idle machine):
 # TS default run 19.5 min wall (764 s user CPU); FC 2-iteration run 11.7 min, i.e. ~500 s fixed
@@ -241,8 +253,9 @@ def z_from_params(space: GainSpace, params) -> np.ndarray:
 class TuneConfig:
     """One tuning job for one controller (a key of ``TUNED_FIELDS``) on its task (``TASK_OF``).
 
-    ``duration`` and ``iterations`` left at ``None`` take the controller's
-    ``CONTROLLER_DEFAULTS``.
+    ``duration``, ``iterations`` and ``methods`` left at ``None`` take the controller's
+    ``CONTROLLER_DEFAULTS``. ``iterations`` counts the iterations of each gradient method
+    (one gradient each; L-BFGS adds its line search's forward evaluations).
     """
 
     controller: str = "NN"
@@ -250,8 +263,10 @@ class TuneConfig:
     held_out_members: int = 16
     duration: float | None = None  # s, horizon of every rollout
     dt: float = DEFAULT_DT
-    iterations: int | None = None  # Adam iterations
-    learning_rate: float = 0.1  # in z (log-sigmoid) units
+    iterations: int | None = None  # per gradient method
+    methods: tuple | None = None  # gradient methods, a subset of GRADIENT_METHODS
+    learning_rate: float = 0.1  # Adam's, in z (log-sigmoid) units
+    lbfgs_first_step: float = 0.1  # L-BFGS: infinity norm of its first (steepest) step, z units
     clip_norm: float = 1.0
     cvar: float = 0.0  # 0: mean ISE; in (0, 1): CVaR at that level
     effort_weight: float = 10.0
@@ -266,6 +281,8 @@ class TuneConfig:
         for key, value in CONTROLLER_DEFAULTS.get(self.controller, {}).items():
             if getattr(self, key) is None:
                 object.__setattr__(self, key, value)
+        if self.methods is not None:
+            object.__setattr__(self, "methods", tuple(self.methods))
 
     @property
     def task(self):
@@ -286,7 +303,12 @@ class TuneConfig:
              f">= {10 * self.decimation * self.dt:g} s (10 samples)"),
             ("iterations", isinstance(self.iterations, int) and self.iterations >= 0,
              "an integer >= 0"),
+            ("methods", self.methods is not None and len(self.methods) >= 1
+             and set(self.methods) <= set(GRADIENT_METHODS)
+             and len(set(self.methods)) == len(self.methods),
+             f"one or more of {GRADIENT_METHODS}, each once"),
             ("learning_rate", 0 < self.learning_rate <= 10, "in (0, 10]"),
+            ("lbfgs_first_step", 0 < self.lbfgs_first_step <= 2, "in (0, 2]"),
             ("clip_norm", self.clip_norm > 0, "> 0"),
             ("cvar", 0 <= self.cvar < 1, "in [0, 1)"),
             ("effort_weight", self.effort_weight >= 0, ">= 0"),
@@ -309,10 +331,11 @@ class TuneConfig:
         return n - n % self.decimation
 
     def fingerprint(self) -> str:
-        """Hash of what determines the iterates; ``iterations`` and ``cmaes_budget`` excluded,
-        so a resumed run may also be extended (resume refuses any other change)."""
+        """Hash of what determines the iterates; ``iterations``, ``cmaes_budget`` and
+        ``methods`` excluded, so a resumed run may also be extended or run another method
+        (resume refuses any other change)."""
         d = asdict(self)
-        del d["iterations"], d["cmaes_budget"]
+        del d["iterations"], d["cmaes_budget"], d["methods"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -411,24 +434,29 @@ def compiled_functions(problem: Problem):
     return fwd, grad
 
 
-def _timed(fn, z, repeats):
-    jax.block_until_ready(fn(z))  # compile + warm
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(z))
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+def _compiled_in(fn, z) -> float:
+    """Seconds of the first call (compile + one evaluation) minus a second call's."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn(z))
+    first = time.perf_counter() - start
+    return first - _once(fn, z)
 
 
-def measure_cost_ratio(fwd, grad, z, repeats=3) -> dict:
-    """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio."""
+def _once(fn, z) -> float:
     start = time.perf_counter()
-    t_fwd = _timed(fwd, z, repeats)
-    compile_fwd = time.perf_counter() - start - repeats * t_fwd
-    start = time.perf_counter()
-    t_grad = _timed(grad, z, repeats)
-    compile_grad = time.perf_counter() - start - repeats * t_grad
+    jax.block_until_ready(fn(z))
+    return time.perf_counter() - start
+
+
+def measure_cost_ratio(fwd, grad, z, repeats=5) -> dict:
+    """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio.
+
+    The two are timed alternately (forward, gradient, forward, ...), so a change of the
+    machine's load during the measurement falls on both."""
+    compile_fwd = _compiled_in(fwd, z)
+    compile_grad = _compiled_in(grad, z)
+    times = np.array([(_once(fwd, z), _once(grad, z)) for _ in range(repeats)])
+    t_fwd, t_grad = (float(v) for v in np.median(times, axis=0))
     return {"forward_s": t_fwd, "gradient_s": t_grad, "grad_cost_ratio": t_grad / t_fwd,
             "forward_compile_s": compile_fwd, "gradient_compile_s": compile_grad,
             "repeats": repeats}
@@ -526,6 +554,75 @@ def _load_adam(path: Path, cfg: TuneConfig, template_state, dtype):
     return z, opt_state, hist, int(data["iteration"])
 
 
+def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=True) -> dict:
+    """L-BFGS (``jaxuvms.lbfgs``) on z from the defaults; state saved after every iteration.
+
+    Each iteration spends one value-and-gradient and its line search's forward evaluations
+    (``lbfgs.step``). Returns the history: z (n+1, d) with z[0] the defaults, and at each z[k]
+    loss/ise_loss/grad_norm/effort_ratio/diverged (from its gradient evaluation) and the
+    cumulative ``values`` (forward evaluations) and ``gradients`` spent once it was known;
+    ``converged`` if a line search found no decrease (the run stops there).
+    """
+    from jaxuvms import lbfgs
+
+    cfg = problem.config
+    dtype = problem_dtype(problem)
+    opts = lbfgs.LbfgsOptions(first_step=cfg.lbfgs_first_step).validate()
+    hist = {"z": [], "loss": [], "ise_loss": [], "grad_norm": [], "effort_ratio": [],
+            "diverged": [], "values": [], "gradients": []}
+    aux = {}
+
+    def value(z):
+        return float(fwd(jnp.asarray(z, dtype))[0])
+
+    def value_and_grad(z):
+        (loss, aux["last"]), g = grad(jnp.asarray(z, dtype))
+        return float(loss), np.asarray(g, np.float64)
+
+    def record(st):
+        a = aux["last"]
+        for key, v in (("z", st.z), ("loss", st.f), ("ise_loss", float(a["ise_loss"])),
+                       ("grad_norm", float(np.linalg.norm(st.g))),
+                       ("effort_ratio", np.asarray(a["effort_ratio"])),
+                       ("diverged", float(a["diverged"])), ("values", st.values),
+                       ("gradients", st.gradients)):
+            hist[key].append(v)
+
+    if resume and state_path.exists():
+        data = np.load(state_path, allow_pickle=False)
+        if str(data["format"]) != FORMAT or str(data["fingerprint"]) != cfg.fingerprint():
+            raise ValueError(f"resume: {state_path} belongs to another tuning configuration "
+                             "(controller, members, duration or optimiser settings differ); "
+                             "use a new --out or the same options")
+        st = lbfgs.LbfgsState(*(data[f"state_{f}"] for f in lbfgs.LbfgsState._fields))
+        st = st._replace(f=float(st.f), values=int(st.values), gradients=int(st.gradients),
+                         converged=bool(st.converged))
+        hist = {key: list(data[f"hist_{key}"]) for key in hist}
+    else:
+        st = lbfgs.init(z_from_params(problem.space, problem.base), value_and_grad)
+        record(st)
+    start, done = time.perf_counter(), len(hist["loss"]) - 1
+    for k in range(done, cfg.iterations):
+        if st.converged:
+            break
+        st = lbfgs.step(st, value, value_and_grad, opts)
+        if st.gradients > hist["gradients"][-1]:  # a new iterate (else the search failed)
+            record(st)
+        _save_npz(state_path, {
+            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
+            **{f"state_{f}": np.asarray(v) for f, v in zip(st._fields, st)},
+            **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
+        })
+        if log:
+            _progress(f"{cfg.controller} lbfgs", k + 1, cfg.iterations, start, st.f,
+                      f"|grad| {hist['grad_norm'][-1]:.3g}, {st.values} forward + "
+                      f"{st.gradients} gradients")
+    out = {key: np.asarray(v) for key, v in hist.items()}
+    out.update(converged=bool(st.converged), spent_values=int(st.values),
+               spent_gradients=int(st.gradients))
+    return out
+
+
 def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=False,
               log=True) -> dict:
     """CMA-ES on z from the defaults, at most ``budget`` forward evaluations (whole generations).
@@ -585,25 +682,40 @@ def adam_equivalents(n_gradients, grad_cost_ratio):
     return (np.arange(n_gradients) + 1) * grad_cost_ratio
 
 
-def equivalents_to_reach(adam: dict, grad_cost_ratio: float, target: float):
-    """First rollout-equivalent count at which Adam's logged loss is <= ``target`` (None: never).
+def method_curve(method: str, hist: dict, grad_cost_ratio: float):
+    """(equivalents, loss): every training loss a gradient method knew, with the rollout
+    equivalents it had spent when it knew it. Adam knows the loss of z[k] (k < iterations)
+    after k+1 gradients, that of its last iterate after one forward evaluation more; L-BFGS
+    knows the loss of each iterate after its gradient (``values`` forward evaluations and
+    ``gradients`` value-and-gradients so far)."""
+    if method == "adam":
+        n = len(hist["loss"])
+        return (np.append(adam_equivalents(n, grad_cost_ratio), n * grad_cost_ratio + 1),
+                np.append(hist["loss"], hist["final_loss"]))
+    return (np.asarray(hist["values"]) + np.asarray(hist["gradients"]) * grad_cost_ratio,
+            np.asarray(hist["loss"], np.float64))
 
-    The loss of z[k] (k < iterations) is known after k+1 gradients; that of the last iterate
-    after all of them plus one forward evaluation.
-    """
-    losses = list(adam["loss"]) + [adam["final_loss"]]
-    costs = list(adam_equivalents(len(adam["loss"]), grad_cost_ratio))
-    costs.append(len(adam["loss"]) * grad_cost_ratio + 1)
-    for loss, cost in zip(losses, costs):
+
+def method_spent(method: str, hist: dict, grad_cost_ratio: float) -> float:
+    """Rollout equivalents a gradient method spent in all (failed line searches included)."""
+    if method == "adam":
+        return len(hist["loss"]) * grad_cost_ratio + 1
+    return hist["spent_values"] + hist["spent_gradients"] * grad_cost_ratio
+
+
+def equivalents_to_reach(equivalents, losses, target: float):
+    """First rollout-equivalent count at which a logged loss is <= ``target`` (None: never)."""
+    for cost, loss in zip(equivalents, losses):
         if loss <= target:
             return float(cost)
     return None
 
 
-def best_adam_iterate(adam: dict) -> np.ndarray:
-    """The iterate with the lowest logged training loss (last iterate included)."""
-    losses = np.append(adam["loss"], adam["final_loss"])
-    return np.asarray(adam["z"][int(np.nanargmin(losses))])
+def best_iterate(method: str, hist: dict) -> np.ndarray:
+    """The iterate with the lowest logged training loss (Adam's last iterate included)."""
+    losses = (np.append(hist["loss"], hist["final_loss"]) if method == "adam"
+              else np.asarray(hist["loss"]))
+    return np.asarray(hist["z"][int(np.nanargmin(losses))])
 
 
 @functools.lru_cache(maxsize=8)
@@ -653,35 +765,39 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
         print(f"[tune {name}] forward {cost['forward_s']:.3g} s, gradient {cost['gradient_s']:.3g}"
               f" s: one gradient = {ratio:.2f} rollout equivalents (compile {cost['forward_compile_s']:.0f}"
               f" + {cost['gradient_compile_s']:.0f} s)", file=sys.stderr, flush=True)
-    adam = run_adam(problem, grad, fwd, out / f"{name}_adam_state.npz", resume, log)
-    adam_budget = config.iterations * ratio + 1
-    budget = adam_budget if config.cmaes_budget is None else config.cmaes_budget
+    runners = {"adam": run_adam, "lbfgs": run_lbfgs}
+    hists = {m: runners[m](problem, grad, fwd, out / f"{name}_{m}_state.npz", resume, log)
+             for m in config.methods}
+    spent = {m: float(method_spent(m, h, ratio)) for m, h in hists.items()}
+    budget = max(spent.values()) if config.cmaes_budget is None else config.cmaes_budget
     cmaes = (run_cmaes(problem, fwd, budget, out / f"{name}_cmaes_state.npz", resume, log)
              if budget > 0 else None)
-    tuned = params_from_z(problem.space, jnp.asarray(best_adam_iterate(adam), dtype),
-                          problem.base)
-    evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config),
-             "adam": evaluate(name, tuned, problem.nominal, held_out, config)}
-    comparison = {"adam_final_loss": float(min(np.min(adam["loss"], initial=np.inf),
-                                               adam["final_loss"])),
-                  "adam_equivalents": float(adam_budget)}
+    best_z = {m: best_iterate(m, h) for m, h in hists.items()}
+    finals = {m: float(np.nanmin(method_curve(m, h, ratio)[1])) for m, h in hists.items()}
+    tuned_method = min(finals, key=finals.get)  # lowest training loss (held-out not looked at)
+    evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config)}
+    for m in hists:
+        evals[m] = evaluate(name, params_from_z(problem.space, jnp.asarray(best_z[m], dtype),
+                                                problem.base), problem.nominal, held_out, config)
+    comparison = {"cmaes": None, "methods": {
+        m: {"final_loss": finals[m], "equivalents": spent[m]} for m in hists}}
     if cmaes is not None and len(cmaes["best_loss"]):
         cma_params = params_from_z(problem.space, jnp.asarray(cmaes["best_z"][-1], dtype),
                                    problem.base)
         evals["cmaes"] = evaluate(name, cma_params, problem.nominal, held_out, config)
         target = float(cmaes["best_loss"][-1])
-        reach = equivalents_to_reach(adam, ratio, target)
         cma_total = float(cmaes["evaluations"][-1])
-        comparison.update({
-            "cmaes_final_loss": target, "cmaes_equivalents": cma_total,
-            "adam_equivalents_to_reach_cmaes_final": reach,
-            "fraction_of_cmaes_equivalents": None if reach is None else reach / cma_total,
-            "meets_quarter_budget": reach is not None and reach <= 0.25 * cma_total,
-            "cmaes_improved_on_defaults": target < float(adam["loss"][0]) if len(adam["loss"])
-            else None,
-        })
-    factor = evals["default"]["mean_ise"] / evals["adam"]["mean_ise"]
-    effort_ratio = (np.asarray(evals["adam"]["mean_rms_effort_per_coordinate"])
+        comparison["cmaes"] = {"final_loss": target, "equivalents": cma_total,
+                               "improved_on_defaults": target < 1.0}  # the defaults score 1
+        for m, h in hists.items():
+            reach = equivalents_to_reach(*method_curve(m, h, ratio), target)
+            comparison["methods"][m].update({
+                "equivalents_to_reach_cmaes_final": reach,
+                "fraction_of_cmaes_equivalents": None if reach is None else reach / cma_total,
+                "meets_quarter_budget": reach is not None and reach <= 0.25 * cma_total})
+    factors = {m: evals["default"]["mean_ise"] / evals[m]["mean_ise"] for m in hists}
+    tuned = params_from_z(problem.space, jnp.asarray(best_z[tuned_method], dtype), problem.base)
+    effort_ratio = (np.asarray(evals[tuned_method]["mean_rms_effort_per_coordinate"])
                     / np.asarray(evals["default"]["mean_rms_effort_per_coordinate"]))
     result = {
         "controller": name, "training_controller": TRAINING_CONTROLLER[name],
@@ -692,8 +808,10 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
                                              "fields": problem.space.fields},
         "training_reference": {"mean_ise": problem.ref_loss, "rms_effort": problem.ref_effort},
         "train_indices": np.asarray(train.indices), "held_out_indices": np.asarray(held_out.indices),
-        "cost": cost, "adam": adam, "cmaes": cmaes, "held_out": evals, "comparison": comparison,
-        "held_out_ise_reduction": factor,
+        "cost": cost, "methods": list(hists), **hists, "cmaes": cmaes, "held_out": evals,
+        "comparison": comparison, "tuned_method": tuned_method,
+        "held_out_ise_reduction": factors[tuned_method],
+        "held_out_ise_reduction_per_method": factors,
         "held_out_effort_ratio_per_coordinate": effort_ratio,
         "held_out_effort_not_raised": bool(np.all(effort_ratio <= 1.0 + EFFORT_RTOL)),
         "tuned_params": tuned, "wall_s": time.perf_counter() - start,
@@ -734,6 +852,7 @@ def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
             "controllers": {r["controller"]: {
                 "task": r["task"], "task_title": r["task_title"],
                 "held_out_ise_reduction": r["held_out_ise_reduction"],
+                "tuned_method": r["tuned_method"],
                 "training_controller": r["training_controller"],
                 "members": r["config"]["members"], "duration_s": r["config"]["duration"],
                 "iterations": r["config"]["iterations"]} for r in results}}
@@ -750,7 +869,9 @@ def cmd_tune(args) -> int:
         configs = [TuneConfig(controller=c, members=args.members,
                               held_out_members=args.held_out_members, duration=args.duration,
                               iterations=args.iterations, cmaes_budget=args.cmaes_budget,
-                              learning_rate=args.learning_rate, cvar=args.cvar,
+                              methods=args.method, learning_rate=args.learning_rate,
+                              lbfgs_first_step=args.lbfgs_first_step, cvar=args.cvar,
+                              effort_margin=args.effort_margin,
                               seed=args.seed).validate()
                    for c in controllers]
     except ValueError as exc:
@@ -762,16 +883,22 @@ def cmd_tune(args) -> int:
         print(f"jaxuvms tune: {exc}", file=sys.stderr)
         return 2
     for r in done["results"]:
-        c = r["comparison"]
-        line = (f"{r['controller']} ({r['task']} task): held-out mean ISE {r['held_out']['default']['mean_ise']:.3e}"
-                f" -> {r['held_out']['adam']['mean_ise']:.3e} (x{r['held_out_ise_reduction']:.2f}"
-                f" lower), RMS effort not raised: {r['held_out_effort_not_raised']}")
-        if "cmaes_final_loss" in c:
-            reach = c["adam_equivalents_to_reach_cmaes_final"]
-            line += (f"; CMA-ES final loss {c['cmaes_final_loss']:.3g} after "
-                     f"{c['cmaes_equivalents']:.0f} equivalents, Adam "
-                     + ("never reached it" if reach is None else
-                        f"reached it after {reach:.0f} ({c['fraction_of_cmaes_equivalents']:.2f})"))
+        cma = r["comparison"]["cmaes"]
+        ev = r["held_out"]
+        line = (f"{r['controller']} ({r['task']} task): held-out mean ISE "
+                f"{ev['default']['mean_ise']:.3e} -> " + ", ".join(
+                    f"{m} {ev[m]['mean_ise']:.3e} (x{r['held_out_ise_reduction_per_method'][m]:.2f})"
+                    for m in r["methods"])
+                + (f", CMA-ES {ev['cmaes']['mean_ise']:.3e}" if "cmaes" in ev else "")
+                + f"; tuned gains from {r['tuned_method']}, RMS effort not raised: "
+                f"{r['held_out_effort_not_raised']}")
+        if cma is not None:
+            line += f"; CMA-ES final loss {cma['final_loss']:.3g} after {cma['equivalents']:.0f} equivalents"
+            for m in r["methods"]:
+                reach = r["comparison"]["methods"][m]["equivalents_to_reach_cmaes_final"]
+                frac = r["comparison"]["methods"][m]["fraction_of_cmaes_equivalents"]
+                line += f", {m} " + ("never reached it" if reach is None else
+                                     f"reached it after {reach:.0f} ({frac:.2f})")
         print(line)
     for path in done["written"]:
         print(f"  wrote {path}")
@@ -805,7 +932,7 @@ def add_tune_parser(subparsers) -> None:
     per = "; ".join(f"{c} {v['iterations']}" for c, v in CONTROLLER_DEFAULTS.items())
     horizons = "; ".join(f"{c} {v['duration']:g} s" for c, v in CONTROLLER_DEFAULTS.items())
     p = subparsers.add_parser(
-        "tune", help="gradient (Adam) gain tuning of NN/DL/TS/FC on an ensemble, CMA-ES "
+        "tune", help="gradient (Adam, L-BFGS) gain tuning of NN/DL/TS/FC on an ensemble, CMA-ES "
                      "baseline", description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", action="append", choices=sorted(TUNED_FIELDS),
@@ -814,7 +941,12 @@ def add_tune_parser(subparsers) -> None:
                         + f"; default {' and '.join(DEFAULT_CONTROLLERS)}. On an idle 2-core "
                           "machine a default run takes about: " + DEFAULT_RUN_TIMES)
     p.add_argument("--iterations", type=nonneg_int, default=None,
-                   help=f"Adam iterations (default per controller: {per})")
+                   help=f"iterations of each gradient method (default per controller: {per})")
+    p.add_argument("--method", action="append", choices=GRADIENT_METHODS,
+                   help="gradient method (repeatable): adam (optax, fixed step) or lbfgs "
+                        "(L-BFGS, steps from a forward-only line search); default per "
+                        "controller: " + "; ".join(f"{c} {'+'.join(v['methods'])}"
+                                                   for c, v in CONTROLLER_DEFAULTS.items()))
     p.add_argument("--members", type=_positive_int, default=d.members,
                    help=f"training ensemble size (default {d.members})")
     p.add_argument("--held-out-members", type=_positive_int, default=d.held_out_members,
@@ -823,11 +955,18 @@ def add_tune_parser(subparsers) -> None:
                    help=f"rollout horizon in s (default per controller: {horizons})")
     p.add_argument("--learning-rate", type=_positive_float, default=d.learning_rate,
                    help=f"Adam step in z units (default {d.learning_rate:g})")
+    p.add_argument("--lbfgs-first-step", type=_positive_float, default=d.lbfgs_first_step,
+                   help="L-BFGS: largest entry of its first step in z units (default "
+                        f"{d.lbfgs_first_step:g})")
     p.add_argument("--cvar", type=_fraction, default=d.cvar,
                    help="0: mean ISE (default); in (0, 1): CVaR of the members' ISE at that level")
+    p.add_argument("--effort-margin", type=_fraction, default=d.effort_margin,
+                   help="penalise RMS effort above (1 - margin) x the defaults' (default "
+                        f"{d.effort_margin:g}; e.g. {d.effort_smoothing:g}, the penalty's "
+                        "rounding, puts the whole rounded corner below the defaults' effort)")
     p.add_argument("--cmaes-budget", type=nonneg_float, default=None,
-                   help="CMA-ES budget in forward-rollout equivalents (default: Adam's, "
-                        "iterations x measured gradient/forward ratio; 0 skips it)")
+                   help="CMA-ES budget in forward-rollout equivalents (default: "
+                        "the largest spent by a gradient method; 0 skips it)")
     p.add_argument("--seed", type=int, default=d.seed, help="CMA-ES seed")
     p.add_argument("--out", default="runs/tune", help="folder for gains.json, curves, report")
     p.add_argument("--resume", action="store_true",

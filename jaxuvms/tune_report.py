@@ -1,11 +1,12 @@
 """Report of ``jaxuvms tune``: curves, before/after held-out table, Markdown and JSON.
 
-- ``tune_curves.png``: per controller, training loss vs forward-rollout equivalents for Adam
-  and CMA-ES (best so far, and each generation's best) in one panel; Adam's gradient norm per
-  iteration beside it.
+- ``tune_curves.png``: per controller, training loss vs forward-rollout equivalents for each
+  gradient method (Adam, L-BFGS) and CMA-ES (best so far, and each generation's best) in one
+  panel; each gradient method's gradient norm per iteration beside it.
 - ``tune_report.md``: task, bounds, cost conversion, before/after on the held-out ensemble (mean
   and P90 of the task's weighted total ISE, ISE per error entry, RMS effort per joint-space
-  input), and whether Adam reached CMA-ES's final loss with <= 1/4 of its rollout equivalents.
+  input) for every method, and whether each gradient method reached CMA-ES's final loss with
+  <= 1/4 of its rollout equivalents.
 - ``tune.json``: everything above as numbers (histories included).
 """
 
@@ -19,6 +20,8 @@ import numpy as np
 from jaxuvms.control.interface import flat_fields
 from jaxuvms.simulate import COORDINATES
 from jaxuvms.tune import EFFORT_RTOL
+
+METHOD_LABELS = {"adam": "Adam", "lbfgs": "L-BFGS"}
 
 
 def _jsonable(x):
@@ -43,17 +46,16 @@ def _curves(results, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxuvms.tune import adam_equivalents
+    from jaxuvms.tune import method_curve
 
     fig, axes = plt.subplots(len(results), 2, figsize=(11, 3.6 * len(results)), squeeze=False)
     for row, r in zip(axes, results):
-        adam, ratio = r["adam"], r["cost"]["grad_cost_ratio"]
+        ratio = r["cost"]["grad_cost_ratio"]
         ax = row[0]
-        if len(adam["loss"]):  # the last iterate's loss costs one forward evaluation more
-            n = len(adam["loss"])
-            ax.plot(np.append(adam_equivalents(n, ratio), n * ratio + 1),
-                    np.append(adam["loss"], adam["final_loss"]), "o-", ms=3,
-                    label=f"Adam (1 gradient = {ratio:.1f} equivalents)")
+        for m in r["methods"]:
+            eq, loss = method_curve(m, r[m], ratio)
+            ax.plot(eq, loss, "o-" if m == "adam" else "^-", ms=3,
+                    label=f"{METHOD_LABELS[m]} (1 gradient = {ratio:.1f} equivalents)")
         cma = r["cmaes"]
         if cma is not None and len(cma["evaluations"]):
             ax.plot(cma["evaluations"], cma["best_loss"], "s-", ms=3,
@@ -68,10 +70,13 @@ def _curves(results, path: Path) -> Path:
                      f"(trained as {r['training_controller']})")
         ax.legend(fontsize=8)
         ax = row[1]
-        if len(adam["grad_norm"]):
-            ax.semilogy(np.arange(len(adam["grad_norm"])), adam["grad_norm"], "o-", ms=3)
-        ax.axhline(r["config"]["clip_norm"], color="grey", lw=0.8, ls=":", label="clip norm")
-        ax.set_xlabel("Adam iteration")
+        for m in r["methods"]:
+            if len(r[m]["grad_norm"]):
+                ax.semilogy(np.arange(len(r[m]["grad_norm"])), r[m]["grad_norm"],
+                            "o-" if m == "adam" else "^-", ms=3, label=METHOD_LABELS[m])
+        ax.axhline(r["config"]["clip_norm"], color="grey", lw=0.8, ls=":",
+                   label="Adam's clip norm")
+        ax.set_xlabel("iteration (one gradient each)")
         ax.set_ylabel("|gradient| (z units)")
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -126,31 +131,40 @@ def _markdown(results) -> str:
         ratio = np.asarray(r["held_out_effort_ratio_per_coordinate"])
         worst = int(np.argmax(ratio))
         raised = np.flatnonzero(ratio > 1 + EFFORT_RTOL)
+        factors = r["held_out_ise_reduction_per_method"]
         lines += [
             "",
-            f"Held-out mean ISE reduction (default / Adam-tuned): "
-            f"**x{r['held_out_ise_reduction']:.3g}**. RMS effort tuned/default per coordinate: "
-            f"max {ratio.max():.4f} ({COORDINATES[worst]}); effort "
+            "Held-out mean ISE reduction (default / tuned): " + ", ".join(
+                f"{METHOD_LABELS[m]} x{factors[m]:.3g}" for m in r["methods"])
+            + (f", CMA-ES x{ev['default']['mean_ise'] / ev['cmaes']['mean_ise']:.3g}"
+               if "cmaes" in ev else "")
+            + f". Tuned gains (written to gains.json): **{METHOD_LABELS[r['tuned_method']]}'s**"
+            f" (lowest training loss), x{r['held_out_ise_reduction']:.3g}; RMS effort "
+            f"tuned/default per coordinate: max {ratio.max():.4f} ({COORDINATES[worst]}); effort "
             + ("not raised on any coordinate." if raised.size == 0
                else "RAISED on " + ", ".join(f"{COORDINATES[i]} (x{ratio[i]:.4f})"
                                              for i in raised) + "."),
             "",
         ]
-        if "cmaes_final_loss" in cmp_:
-            reach = cmp_["adam_equivalents_to_reach_cmaes_final"]
-            verdict = ("never reached it" if reach is None else
-                       f"reached it after {reach:.0f} equivalents "
-                       f"({cmp_['fraction_of_cmaes_equivalents']:.2f} of CMA-ES's)")
-            if len(r["adam"]["loss"]) and cmp_["cmaes_final_loss"] >= r["adam"]["loss"][0]:
-                verdict += (" - but CMA-ES never improved on the dissertation's gains "
-                            f"(loss {r['adam']['loss'][0]:.4g}) within its budget, so this "
-                            "comparison says little")
+        cma = cmp_["cmaes"]
+        if cma is not None:
             lines.append(
                 f"CMA-ES (same loss, ensemble and parameterisation): final training loss "
-                f"{cmp_['cmaes_final_loss']:.4g} after {cmp_['cmaes_equivalents']:.0f} "
-                f"equivalents; Adam's best {cmp_['adam_final_loss']:.4g} after "
-                f"{cmp_['adam_equivalents']:.0f}; Adam {verdict}. Target <= 1/4: "
-                f"**{'met' if cmp_['meets_quarter_budget'] else 'NOT met'}**.")
+                f"{cma['final_loss']:.4g} after {cma['equivalents']:.0f} equivalents"
+                + ("" if cma["improved_on_defaults"] else
+                   " - it never improved on the dissertation's gains (loss 1) within its "
+                   "budget, so the comparison says little") + ".")
+            lines.append("")
+            for m in r["methods"]:
+                c = cmp_["methods"][m]
+                reach = c["equivalents_to_reach_cmaes_final"]
+                verdict = ("never reached it" if reach is None else
+                           f"reached it after {reach:.0f} equivalents "
+                           f"({c['fraction_of_cmaes_equivalents']:.2f} of CMA-ES's)")
+                lines.append(f"- {METHOD_LABELS[m]}: best training loss {c['final_loss']:.4g} "
+                             f"after {c['equivalents']:.0f} equivalents spent; {verdict}. "
+                             f"Target <= 1/4: **{'met' if c['meets_quarter_budget'] else 'NOT met'}"
+                             "**.")
         else:
             lines.append("CMA-ES baseline skipped (budget 0).")
         lines.append("")

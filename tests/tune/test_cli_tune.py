@@ -36,4 +36,4 @@ def test_tiny_tuning_run_writes_loadable_gains(tmp_path, capsys):
     report = json.loads((out / "tune.json").read_text())
     assert report[0]["cost"]["grad_cost_ratio"] > 1
     assert (out / "tune_report.md").read_text().startswith("# Gain tuning")
-    assert (out / "NN_adam_state.npz").exists()
+    assert (out / "NN_adam_state.npz").exists() and (out / "NN_lbfgs_state.npz").exists()

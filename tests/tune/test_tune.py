@@ -23,9 +23,12 @@ from jaxuvms.tune import (
     gain_space,
     gains_from_z,
     make_problem,
+    method_curve,
+    method_spent,
     params_from_z,
     run_adam,
     run_cmaes,
+    run_lbfgs,
     tuning_ensembles,
     z_from_gains,
     z_from_params,
@@ -167,10 +170,45 @@ def test_cmaes_counts_rollout_equivalents_and_resumes(tiny, tmp_path):
 
 def test_equivalents_to_reach_counts_gradients_at_the_ratio():
     adam = {"loss": np.array([1.0, 0.8, 0.5, 0.4]), "final_loss": 0.3}
-    assert equivalents_to_reach(adam, 3.0, 0.9) == 6.0  # z[1] known after 2 gradients
-    assert equivalents_to_reach(adam, 3.0, 0.5) == 9.0
-    assert equivalents_to_reach(adam, 3.0, 0.35) == 13.0  # 4 gradients + 1 forward
-    assert equivalents_to_reach(adam, 3.0, 0.1) is None
+    curve = method_curve("adam", adam, 3.0)
+    assert equivalents_to_reach(*curve, 0.9) == 6.0  # z[1] known after 2 gradients
+    assert equivalents_to_reach(*curve, 0.5) == 9.0
+    assert equivalents_to_reach(*curve, 0.35) == 13.0  # 4 gradients + 1 forward
+    assert equivalents_to_reach(*curve, 0.1) is None
+    assert method_spent("adam", adam, 3.0) == 13.0
+    lb = {"loss": np.array([1.0, 0.7, 0.6]), "values": np.array([0, 5, 6]),
+          "gradients": np.array([1, 2, 3]), "spent_values": 9, "spent_gradients": 3}
+    assert equivalents_to_reach(*method_curve("lbfgs", lb, 3.0), 0.7) == 11.0  # 5 + 2 x 3
+    assert method_spent("lbfgs", lb, 3.0) == 18.0  # a failed last search counted too
+
+
+def test_lbfgs_reduces_training_loss_counts_its_evaluations_and_resumes(tiny, tmp_path):
+    problem, fwd, grad, *_ = tiny
+    calls = {"fwd": 0, "grad": 0}
+
+    def counted(fn, key):
+        def call(z):
+            calls[key] += 1
+            return fn(z)
+        return call
+
+    hist = run_lbfgs(problem, counted(grad, "grad"), counted(fwd, "fwd"), tmp_path / "l.npz",
+                     log=False)
+    assert hist["loss"][0] == pytest.approx(1.0, rel=1e-9)
+    assert np.all(np.diff(hist["loss"]) < 0)  # Armijo: every accepted step decreases the loss
+    assert hist["loss"][-1] < 0.95
+    assert hist["spent_gradients"] == calls["grad"] == len(hist["loss"])
+    assert hist["spent_values"] == calls["fwd"] >= len(hist["loss"]) - 1
+    assert float(fwd(jnp.asarray(hist["z"][-1]))[0]) == pytest.approx(hist["loss"][-1],
+                                                                       rel=1e-12)
+    path = tmp_path / "r.npz"
+    run_lbfgs(problem._replace(config=replace(TINY, iterations=2)), grad, fwd, path, log=False)
+    resumed = run_lbfgs(problem, grad, fwd, path, resume=True, log=False)
+    np.testing.assert_array_equal(resumed["z"], hist["z"])
+    np.testing.assert_array_equal(resumed["values"], hist["values"])
+    other = problem._replace(config=replace(TINY, lbfgs_first_step=0.2))
+    with pytest.raises(ValueError, match="another tuning configuration"):
+        run_lbfgs(other, grad, fwd, path, resume=True, log=False)
 
 
 def test_config_validation_names_the_field():
@@ -182,6 +220,12 @@ def test_config_validation_names_the_field():
         TuneConfig(dt=2e-3).validate()
     with pytest.raises(ValueError, match="cvar"):
         TuneConfig(cvar=1.0).validate()
+    with pytest.raises(ValueError, match="methods"):
+        TuneConfig(methods=("adam", "sgd")).validate()
+    with pytest.raises(ValueError, match="methods"):
+        TuneConfig(methods=()).validate()
+    assert TuneConfig(controller="DL").methods == ("adam", "lbfgs")
+    assert TuneConfig(controller="FC").methods == ("adam",)
 
 
 def test_cvar_loss_is_mean_of_the_worst_members():
