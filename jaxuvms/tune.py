@@ -787,8 +787,10 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
         evals["cmaes"] = evaluate(name, cma_params, problem.nominal, held_out, config)
         target = float(cmaes["best_loss"][-1])
         cma_total = float(cmaes["evaluations"][-1])
+        default_loss = float(fwd(z0)[0])  # 1 unless effort_margin > 0 (then + the penalty)
         comparison["cmaes"] = {"final_loss": target, "equivalents": cma_total,
-                               "improved_on_defaults": target < 1.0}  # the defaults score 1
+                               "default_loss": default_loss,
+                               "improved_on_defaults": target < default_loss}
         for m, h in hists.items():
             reach = equivalents_to_reach(*method_curve(m, h, ratio), target)
             comparison["methods"][m].update({

@@ -152,8 +152,9 @@ def _markdown(results) -> str:
                 f"CMA-ES (same loss, ensemble and parameterisation): final training loss "
                 f"{cma['final_loss']:.4g} after {cma['equivalents']:.0f} equivalents"
                 + ("" if cma["improved_on_defaults"] else
-                   " - it never improved on the dissertation's gains (loss 1) within its "
-                   "budget, so the comparison says little") + ".")
+                   " - it never improved on the dissertation's gains (loss "
+                   f"{cma['default_loss']:.4g}) within its budget, so the comparison says "
+                   "little") + ".")
             lines.append("")
             for m in r["methods"]:
                 c = cmp_["methods"][m]

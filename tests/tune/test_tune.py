@@ -130,18 +130,23 @@ def test_adam_reduces_training_loss(tiny, straight_run):
     assert float(fwd(jnp.asarray(hist["z"][2]))[0]) == pytest.approx(hist["loss"][2], rel=1e-12)
 
 
-def test_resume_gives_identical_iterates(tiny, straight_run, tmp_path):
+def _check_resume(run, tiny, path, straight, changed):
+    """Interrupted after 2 iterations and resumed: the straight run's iterates and losses; a
+    state file of another configuration (``changed``) refused."""
     problem, fwd, grad, *_ = tiny
-    path = tmp_path / "state.npz"
-    first = problem._replace(config=replace(TINY, iterations=2))
-    part = run_adam(first, grad, fwd, path, log=False)
+    part = run(problem._replace(config=replace(TINY, iterations=2)), grad, fwd, path, log=False)
     assert part["z"].shape[0] == 3
-    resumed = run_adam(problem, grad, fwd, path, resume=True, log=False)
-    np.testing.assert_array_equal(resumed["z"], straight_run["z"])
-    np.testing.assert_array_equal(resumed["loss"], straight_run["loss"])
-    other = problem._replace(config=replace(TINY, learning_rate=0.2))
+    resumed = run(problem, grad, fwd, path, resume=True, log=False)
+    np.testing.assert_array_equal(resumed["z"], straight["z"])
+    np.testing.assert_array_equal(resumed["loss"], straight["loss"])
+    other = problem._replace(config=replace(TINY, **changed))
     with pytest.raises(ValueError, match="another tuning configuration"):
-        run_adam(other, grad, fwd, path, resume=True, log=False)
+        run(other, grad, fwd, path, resume=True, log=False)
+    return resumed
+
+
+def test_resume_gives_identical_iterates(tiny, straight_run, tmp_path):
+    _check_resume(run_adam, tiny, tmp_path / "state.npz", straight_run, {"learning_rate": 0.2})
 
 
 def test_cmaes_counts_rollout_equivalents_and_resumes(tiny, tmp_path):
@@ -201,14 +206,9 @@ def test_lbfgs_reduces_training_loss_counts_its_evaluations_and_resumes(tiny, tm
     assert hist["spent_values"] == calls["fwd"] >= len(hist["loss"]) - 1
     assert float(fwd(jnp.asarray(hist["z"][-1]))[0]) == pytest.approx(hist["loss"][-1],
                                                                        rel=1e-12)
-    path = tmp_path / "r.npz"
-    run_lbfgs(problem._replace(config=replace(TINY, iterations=2)), grad, fwd, path, log=False)
-    resumed = run_lbfgs(problem, grad, fwd, path, resume=True, log=False)
-    np.testing.assert_array_equal(resumed["z"], hist["z"])
+    resumed = _check_resume(run_lbfgs, tiny, tmp_path / "r.npz", hist,
+                            {"lbfgs_first_step": 0.2})
     np.testing.assert_array_equal(resumed["values"], hist["values"])
-    other = problem._replace(config=replace(TINY, lbfgs_first_step=0.2))
-    with pytest.raises(ValueError, match="another tuning configuration"):
-        run_lbfgs(other, grad, fwd, path, resume=True, log=False)
 
 
 def test_config_validation_names_the_field():
