@@ -12,6 +12,10 @@ What it measures (see benchmarks/hardware_loop.md for the numbers and how to rea
      p99 in us. Beside them XLA's flop count, kernel count and library (custom) calls of the
      compiled law. Before and after, the same-run yardstick: a NumPy function (no JAX) of
      about the step's median, and an empty timing pair, timed the same way.
+  1a. The headline p99: the four compiled steps and the NumPy yardstick in interleaved
+     rounds (each round: a block of back-to-back calls of each, in turn), after 2 s of
+     interleaved warm-up calls, so that the machine's changing background falls on all of
+     them alike; pooled median, p99, share of calls over 50 us, and each round's p99.
   2. Transactions per cycle on the virtual bus, counted from the bus's packet counter: this
      loop (4 READ + 1 SYNC_WRITE) against Appendix A's loop (per servo: READ position, READ
      speed, WRITE torque limit, WRITE goal, each waiting for its status at Status Return
@@ -150,6 +154,59 @@ def python_yardstick(n: int) -> dict:
     return out
 
 
+def interleaved_rounds(per_round: int, rounds: int, warmup_s: float = 2.0) -> dict:
+    """Item 1a of the module docstring: steps as the loop calls them (``jitted_compensator``,
+    float64), and the NumPy yardstick of ``python_yardstick``, in interleaved rounds."""
+    refs = reference_table(320, 16.0, np.float64)
+    rng = np.random.default_rng(0)
+    a, v = 0.5 * np.random.default_rng(1).random((4, 4)), np.random.default_rng(2).random(4)
+
+    def numpy_step(x):
+        for _ in range(12):
+            x = np.tanh(a @ x)
+        return x
+
+    def stepper(mode):
+        c = jitted_compensator(mode, 16.0)
+        state = [c.initial_state]
+
+        def call(k):
+            m = BenchMeasurement(refs.position[k % 320] + rng.normal(0, 0.01, 4),
+                                 rng.normal(0, 0.1, 4))
+            r = BenchReference(refs.position[k % 320], refs.velocity[k % 320])
+            tic = time.perf_counter()
+            state[0], command = c.step(c.params, state[0], m, r)
+            np.asarray(command.goal), np.asarray(command.torque_limit)
+            return time.perf_counter() - tic
+        return call
+
+    def numpy_call(k):
+        tic = time.perf_counter()
+        numpy_step(v)
+        return time.perf_counter() - tic
+
+    calls = {"numpy_yardstick": numpy_call, **{mode: stepper(mode) for mode in MODES}}
+    end, k = time.perf_counter() + warmup_s, 0
+    while time.perf_counter() < end:
+        for call in calls.values():
+            call(k)
+        k += 1
+    samples = {label: [] for label in calls}
+    round_p99 = {label: [] for label in calls}
+    for _ in range(rounds):
+        for label, call in calls.items():
+            us = [1e6 * call(k) for k in range(per_round)]
+            samples[label] += us
+            round_p99[label].append(float(np.percentile(us, 99)))
+    out = {}
+    for label, us in samples.items():
+        us = np.asarray(us)
+        out[label] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+                      "share_over_50us": float(np.mean(us > 50.0)),
+                      "round_p99_us": round_p99[label], "n": int(us.size)}
+    return {"rounds": rounds, "per_round": per_round, "warmup_s": warmup_s, "results": out}
+
+
 def _timed(name):
     def method(self, *args, **kwargs):
         tic = time.perf_counter()
@@ -279,6 +336,13 @@ def main(argv=None) -> int:
             for label in ("back_to_back", "python_work_between", "float32_back_to_back",
                           "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
     result["yardstick_after"] = python_yardstick(n_steps)
+    print("1a. interleaved rounds (float64, back to back, 2 s warm-up)")
+    result["step_rounds"] = interleaved_rounds(100 if args.quick else 1000,
+                                               3 if args.quick else 8)
+    for label, r in result["step_rounds"]["results"].items():
+        print(f"  {label:15s} median {r['median_us']:6.1f} p99 {r['p99_us']:6.1f} us, "
+              f"{100 * r['share_over_50us']:.2f}% over 50 us; round p99s "
+              + " ".join(f"{x:.0f}" for x in r["round_p99_us"]))
     for key in ("yardstick_before", "yardstick_after"):
         y = result[key]
         print(f"  {key}: NumPy function (no JAX) median {y['numpy_function']['median_us']:.1f} "
