@@ -94,7 +94,15 @@ Optimisers, all on the same loss, ensemble and ``z`` (``methods`` picks the grad
   a gradient method spent.
 
 The tuned gains written out are the best iterate (training loss) of the gradient method with
-the lowest training loss; every method's best is evaluated on the held-out ensemble.
+the lowest training loss; every method's best is evaluated on the held-out ensemble. The
+rounded corner lets a penalised optimum sit a little above the effort constraint (by about
+lambda delta / effort_weight, lambda the constraint's multiplier), so if that iterate uses more
+effort than allowed on the training ensemble, ``polish`` continues from it with L-BFGS for
+``polish_iterations`` on the same loss with margin ``effort_margin + effort_smoothing`` (the
+corner wholly below the allowed effort; a penalty continuation), and the polished gains are
+written out. The margin is an argument of the compiled loss, so this costs no compile.
+Searching with that margin from the start does worse: at the defaults it sets the full slope
+on all nine constraints (``benchmarks/README.md``, "L-BFGS beside Adam").
 
 Cost is counted in forward-rollout equivalents: one evaluation of the ensemble loss (all
 members) is 1; one gradient evaluation is ``grad_cost_ratio`` = (time of value-and-gradient) /
@@ -267,6 +275,7 @@ class TuneConfig:
     methods: tuple | None = None  # gradient methods, a subset of GRADIENT_METHODS
     learning_rate: float = 0.1  # Adam's, in z (log-sigmoid) units
     lbfgs_first_step: float = 0.1  # L-BFGS: infinity norm of its first (steepest) step, z units
+    polish_iterations: int = 6  # L-BFGS iterations of the strict-penalty polish (0: none)
     clip_norm: float = 1.0
     cvar: float = 0.0  # 0: mean ISE; in (0, 1): CVaR at that level
     effort_weight: float = 10.0
@@ -309,6 +318,8 @@ class TuneConfig:
              f"one or more of {GRADIENT_METHODS}, each once"),
             ("learning_rate", 0 < self.learning_rate <= 10, "in (0, 10]"),
             ("lbfgs_first_step", 0 < self.lbfgs_first_step <= 2, "in (0, 2]"),
+            ("polish_iterations", isinstance(self.polish_iterations, int)
+             and self.polish_iterations >= 0, "an integer >= 0"),
             ("clip_norm", self.clip_norm > 0, "> 0"),
             ("cvar", 0 <= self.cvar < 1, "in [0, 1)"),
             ("effort_weight", self.effort_weight >= 0, ">= 0"),
@@ -331,11 +342,11 @@ class TuneConfig:
         return n - n % self.decimation
 
     def fingerprint(self) -> str:
-        """Hash of what determines the iterates; ``iterations``, ``cmaes_budget`` and
-        ``methods`` excluded, so a resumed run may also be extended or run another method
-        (resume refuses any other change)."""
+        """Hash of what determines the iterates; ``iterations``, ``cmaes_budget``, ``methods``
+        and ``polish_iterations`` excluded, so a resumed run may also be extended or run
+        another method (resume refuses any other change)."""
         d = asdict(self)
-        del d["iterations"], d["cmaes_budget"], d["methods"]
+        del d["iterations"], d["cmaes_budget"], d["methods"], d["polish_iterations"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -375,17 +386,20 @@ def ensemble_loss(ise, diverged, cvar, ref_loss):
     return jnp.mean(cost)
 
 
-def effort_penalty(ratio, cfg: TuneConfig):
-    """``effort_weight * sum_c huber(max(0, r_c - (1 - effort_margin)))`` (module docstring)."""
-    x = jax.nn.relu(ratio - (1 - cfg.effort_margin))
+def effort_penalty(ratio, cfg: TuneConfig, margin=None):
+    """``effort_weight * sum_c huber(max(0, r_c - (1 - margin)))`` (module docstring);
+    ``margin`` defaults to ``cfg.effort_margin`` (an array: the polish's, see ``polish``)."""
+    margin = cfg.effort_margin if margin is None else margin
+    x = jax.nn.relu(ratio - (1 - margin))
     delta = cfg.effort_smoothing
     if delta > 0:
         x = jnp.where(x < delta, 0.5 * x * x / delta, x - 0.5 * delta)
     return cfg.effort_weight * jnp.sum(x)
 
 
-def objective(problem: Problem, z, controller=None):
-    """(loss, aux) at z; aux = dict(ise_loss, effort_ratio (9,), diverged fraction)."""
+def objective(problem: Problem, z, controller=None, margin=None):
+    """(loss, aux) at z; aux = dict(ise_loss, effort_ratio (9,), diverged fraction).
+    ``margin``: the effort penalty's (default ``config.effort_margin``)."""
     cfg = problem.config
     controller = controller or ALL_CONTROLLERS[TRAINING_CONTROLLER[cfg.controller]]
     params = params_from_z(problem.space, z, problem.base)
@@ -396,7 +410,7 @@ def objective(problem: Problem, z, controller=None):
                                           cfg.n_steps, dt, cfg.decimation)
     ise_loss = ensemble_loss(ise, diverged, cfg.cvar, problem.ref_loss)
     ratio = jnp.mean(effort, axis=0) / jnp.asarray(problem.ref_effort, z.dtype)
-    penalty = effort_penalty(ratio, cfg)
+    penalty = effort_penalty(ratio, cfg, margin)
     aux = {"ise_loss": ise_loss, "effort_ratio": ratio,
            "diverged": jnp.mean(diverged.astype(z.dtype))}
     return ise_loss + penalty, aux
@@ -428,9 +442,20 @@ def problem_dtype(problem: Problem):
 
 
 def compiled_functions(problem: Problem):
-    """Jitted forward ``loss(z) -> (loss, aux)`` and ``value_and_grad`` over z."""
-    fwd = jax.jit(lambda z: objective(problem, z))
-    grad = jax.jit(jax.value_and_grad(lambda z: objective(problem, z), has_aux=True))
+    """Jitted forward ``loss(z) -> (loss, aux)`` and ``value_and_grad`` over z.
+
+    Both take ``margin=`` (default ``config.effort_margin``) as an argument of the compiled
+    program, so the polish's stricter penalty reuses them without compiling again."""
+    loss = lambda z, m: objective(problem, z, margin=m)  # noqa: E731
+    fwd_m = jax.jit(loss)
+    grad_m = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    m0 = problem.config.effort_margin
+
+    def fwd(z, margin=m0):
+        return fwd_m(z, jnp.asarray(margin, z.dtype))
+
+    def grad(z, margin=m0):
+        return grad_m(z, jnp.asarray(margin, z.dtype))
     return fwd, grad
 
 
@@ -554,11 +579,13 @@ def _load_adam(path: Path, cfg: TuneConfig, template_state, dtype):
     return z, opt_state, hist, int(data["iteration"])
 
 
-def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=True) -> dict:
-    """L-BFGS (``jaxuvms.lbfgs``) on z from the defaults; state saved after every iteration.
+def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=True, *,
+              z0=None, margin=None, iterations=None, label="lbfgs") -> dict:
+    """L-BFGS (``jaxuvms.lbfgs``) on z from the defaults (or ``z0``); state saved after every
+    iteration. ``margin`` and ``iterations`` override the config's (``polish``).
 
     Each iteration spends one value-and-gradient and its line search's forward evaluations
-    (``lbfgs.step``). Returns the history: z (n+1, d) with z[0] the defaults, and at each z[k]
+    (``lbfgs.step``). Returns the history: z (n+1, d) with z[0] the start, and at each z[k]
     loss/ise_loss/grad_norm/effort_ratio/diverged (from its gradient evaluation) and the
     cumulative ``values`` (forward evaluations) and ``gradients`` spent once it was known;
     ``converged`` if a line search found no decrease (the run stops there).
@@ -567,16 +594,18 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
 
     cfg = problem.config
     dtype = problem_dtype(problem)
+    extra = () if margin is None else (margin,)  # fwd/grad's own default: the config's
+    iterations = cfg.iterations if iterations is None else iterations
     opts = lbfgs.LbfgsOptions(first_step=cfg.lbfgs_first_step).validate()
     hist = {"z": [], "loss": [], "ise_loss": [], "grad_norm": [], "effort_ratio": [],
             "diverged": [], "values": [], "gradients": []}
     aux = {}
 
     def value(z):
-        return float(fwd(jnp.asarray(z, dtype))[0])
+        return float(fwd(jnp.asarray(z, dtype), *extra)[0])
 
     def value_and_grad(z):
-        (loss, aux["last"]), g = grad(jnp.asarray(z, dtype))
+        (loss, aux["last"]), g = grad(jnp.asarray(z, dtype), *extra)
         return float(loss), np.asarray(g, np.float64)
 
     def record(st):
@@ -599,10 +628,11 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
                          converged=bool(st.converged))
         hist = {key: list(data[f"hist_{key}"]) for key in hist}
     else:
-        st = lbfgs.init(z_from_params(problem.space, problem.base), value_and_grad)
+        st = lbfgs.init(z_from_params(problem.space, problem.base) if z0 is None else z0,
+                        value_and_grad)
         record(st)
     start, done = time.perf_counter(), len(hist["loss"]) - 1
-    for k in range(done, cfg.iterations):
+    for k in range(done, iterations):
         if st.converged:
             break
         st = lbfgs.step(st, value, value_and_grad, opts)
@@ -614,13 +644,33 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
         if log:
-            _progress(f"{cfg.controller} lbfgs", k + 1, cfg.iterations, start, st.f,
+            _progress(f"{cfg.controller} {label}", k + 1, iterations, start, st.f,
                       f"|grad| {hist['grad_norm'][-1]:.3g}, {st.values} forward + "
                       f"{st.gradients} gradients")
     out = {key: np.asarray(v) for key, v in hist.items()}
     out.update(converged=bool(st.converged), spent_values=int(st.values),
                spent_gradients=int(st.gradients))
     return out
+
+
+def polish(problem: Problem, grad, fwd, z, state_path: Path, resume=False, log=True):
+    """The strict-penalty continuation of the chosen iterate ``z`` (module docstring): None if
+    ``z`` already keeps every training effort ratio <= 1 - effort_margin (or there is no
+    penalty or no polish iteration), else ``run_lbfgs`` from ``z`` for ``polish_iterations``
+    on the penalty with margin ``effort_margin + effort_smoothing``, whose rounded corner lies
+    wholly below the allowed effort. Its history, plus the margin used."""
+    cfg = problem.config
+    allowed = 1 - cfg.effort_margin + EFFORT_RTOL
+    ratio = np.asarray(fwd(jnp.asarray(z, problem_dtype(problem)))[1]["effort_ratio"])
+    if cfg.polish_iterations == 0 or cfg.effort_weight == 0 or ratio.max() <= allowed:
+        return None
+    strict = cfg.effort_margin + cfg.effort_smoothing
+    if resume and state_path.exists():  # a polish of another start (the runs were extended)
+        resume = np.array_equal(np.load(state_path)["hist_z"][0], np.asarray(z))
+    hist = run_lbfgs(problem, grad, fwd, state_path, resume, log, z0=np.asarray(z),
+                     margin=strict, iterations=cfg.polish_iterations, label="polish")
+    hist.update(margin=strict, start_effort_ratio=ratio)
+    return hist
 
 
 def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=False,
@@ -798,8 +848,17 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
                 "fraction_of_cmaes_equivalents": None if reach is None else reach / cma_total,
                 "meets_quarter_budget": reach is not None and reach <= 0.25 * cma_total})
     factors = {m: evals["default"]["mean_ise"] / evals[m]["mean_ise"] for m in hists}
-    tuned = params_from_z(problem.space, jnp.asarray(best_z[tuned_method], dtype), problem.base)
-    effort_ratio = (np.asarray(evals[tuned_method]["mean_rms_effort_per_coordinate"])
+    polished = polish(problem, grad, fwd, best_z[tuned_method], out / f"{name}_polish_state.npz",
+                      resume, log)
+    z_tuned, tuned_key = best_z[tuned_method], tuned_method
+    if polished is not None:  # every accepted step lowered the strict loss: the last is best
+        polished.update(start_method=tuned_method,
+                        equivalents=method_spent("lbfgs", polished, ratio))
+        z_tuned, tuned_key = polished["z"][-1], "polished"
+        evals["polished"] = evaluate(name, params_from_z(problem.space, jnp.asarray(
+            z_tuned, dtype), problem.base), problem.nominal, held_out, config)
+    tuned = params_from_z(problem.space, jnp.asarray(z_tuned, dtype), problem.base)
+    effort_ratio = (np.asarray(evals[tuned_key]["mean_rms_effort_per_coordinate"])
                     / np.asarray(evals["default"]["mean_rms_effort_per_coordinate"]))
     result = {
         "controller": name, "training_controller": TRAINING_CONTROLLER[name],
@@ -811,8 +870,8 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
         "training_reference": {"mean_ise": problem.ref_loss, "rms_effort": problem.ref_effort},
         "train_indices": np.asarray(train.indices), "held_out_indices": np.asarray(held_out.indices),
         "cost": cost, "methods": list(hists), **hists, "cmaes": cmaes, "held_out": evals,
-        "comparison": comparison, "tuned_method": tuned_method,
-        "held_out_ise_reduction": factors[tuned_method],
+        "comparison": comparison, "tuned_method": tuned_method, "polish": polished,
+        "held_out_ise_reduction": evals["default"]["mean_ise"] / evals[tuned_key]["mean_ise"],
         "held_out_ise_reduction_per_method": factors,
         "held_out_effort_ratio_per_coordinate": effort_ratio,
         "held_out_effort_not_raised": bool(np.all(effort_ratio <= 1.0 + EFFORT_RTOL)),
@@ -854,7 +913,7 @@ def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
             "controllers": {r["controller"]: {
                 "task": r["task"], "task_title": r["task_title"],
                 "held_out_ise_reduction": r["held_out_ise_reduction"],
-                "tuned_method": r["tuned_method"],
+                "tuned_method": r["tuned_method"], "polished": r["polish"] is not None,
                 "training_controller": r["training_controller"],
                 "members": r["config"]["members"], "duration_s": r["config"]["duration"],
                 "iterations": r["config"]["iterations"]} for r in results}}
@@ -874,6 +933,7 @@ def cmd_tune(args) -> int:
                               methods=args.method, learning_rate=args.learning_rate,
                               lbfgs_first_step=args.lbfgs_first_step, cvar=args.cvar,
                               effort_margin=args.effort_margin,
+                              polish_iterations=args.polish_iterations,
                               seed=args.seed).validate()
                    for c in controllers]
     except ValueError as exc:
@@ -886,16 +946,18 @@ def cmd_tune(args) -> int:
         return 2
     for r in done["results"]:
         cma = r["comparison"]["cmaes"]
-        ev = r["held_out"]
+        ev, per = r["held_out"], r["held_out_ise_reduction_per_method"]
         line = (f"{r['controller']} ({r['task']} task): held-out mean ISE "
                 f"{ev['default']['mean_ise']:.3e} -> " + ", ".join(
-                    f"{m} {ev[m]['mean_ise']:.3e} (x{r['held_out_ise_reduction_per_method'][m]:.2f})"
-                    for m in r["methods"])
+                    f"{m} {ev[m]['mean_ise']:.3e} (x{per[m]:.2f})" for m in r["methods"])
                 + (f", CMA-ES {ev['cmaes']['mean_ise']:.3e}" if "cmaes" in ev else "")
-                + f"; tuned gains from {r['tuned_method']}, RMS effort not raised: "
-                f"{r['held_out_effort_not_raised']}")
+                + f"; tuned gains from {r['tuned_method']}"
+                + ("" if r["polish"] is None else f", polished {ev['polished']['mean_ise']:.3e}"
+                   f" (x{r['held_out_ise_reduction']:.2f})")
+                + f", RMS effort not raised: {r['held_out_effort_not_raised']}")
         if cma is not None:
-            line += f"; CMA-ES final loss {cma['final_loss']:.3g} after {cma['equivalents']:.0f} equivalents"
+            line += (f"; CMA-ES final loss {cma['final_loss']:.3g} after "
+                     f"{cma['equivalents']:.0f} equivalents")
             for m in r["methods"]:
                 reach = r["comparison"]["methods"][m]["equivalents_to_reach_cmaes_final"]
                 frac = r["comparison"]["methods"][m]["fraction_of_cmaes_equivalents"]
@@ -957,6 +1019,10 @@ def add_tune_parser(subparsers) -> None:
                    help=f"rollout horizon in s (default per controller: {horizons})")
     p.add_argument("--learning-rate", type=_positive_float, default=d.learning_rate,
                    help=f"Adam step in z units (default {d.learning_rate:g})")
+    p.add_argument("--polish-iterations", type=nonneg_int, default=d.polish_iterations,
+                   help="L-BFGS iterations on the strict effort penalty from the chosen iterate "
+                        "when it uses more effort than allowed on the training ensemble "
+                        f"(default {d.polish_iterations}; 0: none)")
     p.add_argument("--lbfgs-first-step", type=_positive_float, default=d.lbfgs_first_step,
                    help="L-BFGS: largest entry of its first step in z units (default "
                         f"{d.lbfgs_first_step:g})")

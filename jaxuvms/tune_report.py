@@ -139,13 +139,28 @@ def _markdown(results) -> str:
             + (f", CMA-ES x{ev['default']['mean_ise'] / ev['cmaes']['mean_ise']:.3g}"
                if "cmaes" in ev else "")
             + f". Tuned gains (written to gains.json): **{METHOD_LABELS[r['tuned_method']]}'s**"
-            f" (lowest training loss), x{r['held_out_ise_reduction']:.3g}; RMS effort "
+            f" (lowest training loss)" + ("" if r["polish"] is None else ", polished")
+            + f", x{r['held_out_ise_reduction']:.3g}; RMS effort "
             f"tuned/default per coordinate: max {ratio.max():.4f} ({COORDINATES[worst]}); effort "
             + ("not raised on any coordinate." if raised.size == 0
                else "RAISED on " + ", ".join(f"{COORDINATES[i]} (x{ratio[i]:.4f})"
                                              for i in raised) + "."),
             "",
         ]
+        pol = r["polish"]
+        if pol is not None:
+            start = np.asarray(pol["start_effort_ratio"])
+            end = np.asarray(pol["effort_ratio"][-1])
+            lines += [
+                f"Polish: {METHOD_LABELS[pol['start_method']]}'s best iterate used more effort "
+                f"than allowed on the training ensemble (ratio {start.max():.4f} on "
+                f"{COORDINATES[int(np.argmax(start))]}), so L-BFGS continued from it for "
+                f"{len(pol['loss']) - 1} iterations on the penalty with margin "
+                f"{pol['margin']:g} (its rounded corner below the allowed effort): training ISE "
+                f"part {pol['ise_loss'][0]:.4g} -> {pol['ise_loss'][-1]:.4g}, largest effort "
+                f"ratio {end.max():.4f}; {pol['spent_values']} forward + "
+                f"{pol['spent_gradients']} gradients = {pol['equivalents']:.0f} equivalents "
+                "(not in the curves' budgets).", ""]
         cma = cmp_["cmaes"]
         if cma is not None:
             lines.append(

@@ -26,6 +26,7 @@ from jaxuvms.tune import (
     method_curve,
     method_spent,
     params_from_z,
+    polish,
     run_adam,
     run_cmaes,
     run_lbfgs,
@@ -209,6 +210,26 @@ def test_lbfgs_reduces_training_loss_counts_its_evaluations_and_resumes(tiny, tm
     resumed = _check_resume(run_lbfgs, tiny, tmp_path / "r.npz", hist,
                             {"lbfgs_first_step": 0.2})
     np.testing.assert_array_equal(resumed["values"], hist["values"])
+
+
+def test_polish_brings_effort_back_under_the_strict_penalty(tiny, tmp_path):
+    """From gains 1.5x the defaults (more effort than allowed) the polish lowers the strict
+    loss at every step and the largest training effort ratio; from the defaults (feasible) it
+    does nothing."""
+    problem, fwd, grad, *_ = tiny
+    z0 = z_from_params(problem.space, problem.base)
+    assert polish(problem, grad, fwd, z0, tmp_path / "none.npz") is None
+    z = z_from_gains(problem.space, 1.5 * np.asarray(gains_from_z(problem.space, jnp.asarray(z0))))
+    hist = polish(problem, grad, fwd, z, tmp_path / "p.npz", log=False)
+    assert hist["margin"] == pytest.approx(TINY.effort_smoothing)
+    assert hist["start_effort_ratio"].max() > 1.01
+    assert np.all(np.diff(hist["loss"]) < 0)
+    assert 3 <= len(hist["loss"]) <= TINY.polish_iterations + 1
+    assert hist["effort_ratio"][-1].max() < 1.0  # back under the defaults' effort
+    strict = float(fwd(jnp.asarray(hist["z"][-1]), hist["margin"])[0])
+    assert strict == pytest.approx(hist["loss"][-1], rel=1e-12)
+    # at the start (effort > 1.01) the polish's penalty is the stricter one
+    assert hist["loss"][0] > float(fwd(jnp.asarray(hist["z"][0]))[0])
 
 
 def test_config_validation_names_the_field():
