@@ -158,9 +158,11 @@ CONTROLLER_DEFAULTS = {
 # from the runs of 2026-12-16 (2 shared cores, load 2-5, so upper bounds for an idle machine):
 # TS default run 19.5 min wall (764 s user CPU); FC 2-iteration run 11.7 min, i.e. ~500 s fixed
 # (compiles, cost measurement, held-out runs) + ~100 s per iteration (gradient 49 s + CMA-ES's
-# equal share), so 4 iterations ~15 min
+# equal share), so 4 iterations ~15 min. Both measured before the polish, which adds up to
+# polish_iterations + 1 = 7 gradients when it runs: ~2.5 min (TS) and ~6 min (FC) at those costs
 DEFAULT_RUN_TIMES = ("TS 15 min (19.5 min measured at load 3-5), FC 15 min (estimated from a "
-                     "2-iteration run, 11.7 min)")
+                     "2-iteration run, 11.7 min), each plus up to ~2.5 / ~6 min of polish "
+                     "(7 gradients, estimated from the measured gradient cost)")
 DIVERGED_PENALTY = 10.0  # default losses charged to a diverged member
 HELD_OUT_OFFSET = 1_000_000  # held-out members: indices HELD_OUT_OFFSET + arange(n)
 FORMAT = "jaxuvms-tune-state/1"
