@@ -87,7 +87,7 @@ def _joint_ranges(values: list[float] | None, parser: argparse.ArgumentParser):
 
 
 @contextmanager
-def _stop_on_signals(stop: threading.Event):
+def stop_on_signals(stop: threading.Event):
     """SIGINT/SIGTERM set ``stop`` (checked between transactions); a second SIGINT raises
     KeyboardInterrupt, which still ends with torque off."""
     def handler(signum, frame):
@@ -139,7 +139,7 @@ def cmd_hardware(args) -> int:
         return 2
     controller = jitted_compensator(args.mode, args.rate)  # compile before touching the servos
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with stop_on_signals(stop):
         if args.emulate:
             bus, port = _emulated_bus(args.rate, args.baudrate, args.emulate_usb_latency_ms * 1e-3,
                                       args.timeout_ms * 1e-3, args.retries)

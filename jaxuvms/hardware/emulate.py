@@ -9,28 +9,34 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
+import threading
 
+from jaxuvms.hardware.cli import stop_on_signals
 from jaxuvms.hardware.virtual import Faults, PtyServer, Timing, VirtualBus
 
 
 def run_emulator(n_servos: int = 4, baudrate: int = 1_000_000, *, faults: Faults | None = None,
                  timing: Timing | None = None, stdout=None) -> int:
-    """Serve servos with IDs 1..``n_servos`` (factory defaults, 1 Mbps) until Ctrl-C; return 0.
+    """Serve servos with IDs 1..``n_servos`` (factory defaults, 1 Mbps) until Ctrl-C or
+    SIGTERM; return 0.
 
-    The first line written to ``stdout`` is the pty path; a summary follows.
+    The first line written to ``stdout`` is the pty path; a summary follows. Both signals get
+    their own handlers while serving (from the main thread), so they stop the server even when
+    the process was started with SIGINT ignored (as a shell does for a background job).
     """
     out = stdout if stdout is not None else sys.stdout
     bus = VirtualBus(range(1, n_servos + 1), baudrate=baudrate, timing=timing, faults=faults)
     server = PtyServer(bus)
+    stop = threading.Event()
     path = server.start()
     try:
-        print(path, file=out, flush=True)
-        print(f"# {n_servos} virtual AX-12A (IDs 1-{n_servos}, {baudrate} bps, factory "
-              f"defaults, Protocol 1.0); Ctrl-C stops", file=out, flush=True)
-        while server.serving:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
+        with stop_on_signals(stop):
+            print(path, file=out, flush=True)
+            print(f"# {n_servos} virtual AX-12A (IDs 1-{n_servos}, {baudrate} bps, factory "
+                  f"defaults, Protocol 1.0); Ctrl-C stops", file=out, flush=True)
+            while server.serving and not stop.wait(0.2):
+                pass
+    except KeyboardInterrupt:  # a second Ctrl-C
         pass
     finally:
         server.stop()

@@ -505,17 +505,17 @@ def test_cli_ctrl_c_sets_the_stop_flag_then_a_second_one_interrupts():
     import os
     import signal
 
-    from jaxuvms.hardware.cli import _stop_on_signals
+    from jaxuvms.hardware.cli import stop_on_signals
 
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with stop_on_signals(stop):
         os.kill(os.getpid(), signal.SIGINT)
         assert stop.is_set()  # no exception inside serial I/O: the loop sees the flag
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with stop_on_signals(stop):
         os.kill(os.getpid(), signal.SIGTERM)
         assert stop.is_set()
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before

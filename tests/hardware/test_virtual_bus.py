@@ -474,16 +474,20 @@ def test_servo_bus_over_pyserial_on_the_pty():
 
 
 @needs_pty
-def test_emulator_prints_port_first_and_stops_on_ctrl_c():
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_emulator_prints_port_first_and_stops_on_ctrl_c(signum):
+    """Started with SIGINT ignored, as a shell starts a background job: the emulator's own
+    handlers still stop it cleanly on Ctrl-C (SIGINT) and on SIGTERM."""
     code = "from jaxuvms.hardware.emulate import run_emulator; run_emulator()"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/")
         with ServoBus(open_serial(path), timeout_s=0.5) as bus:
             assert [bus.read_items(i, "model_number")["model_number"] for i in IDS] == [12] * 4
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         assert proc.wait(timeout=10) == 0
     finally:
         proc.kill()
