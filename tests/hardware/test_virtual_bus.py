@@ -478,10 +478,10 @@ def test_servo_bus_over_pyserial_on_the_pty():
 def test_emulator_prints_port_first_and_stops_on_ctrl_c(signum):
     """Started with SIGINT ignored, as a shell starts a background job: the emulator's own
     handlers still stop it cleanly on Ctrl-C (SIGINT) and on SIGTERM."""
-    code = "from jaxuvms.hardware.emulate import run_emulator; run_emulator()"
+    code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "  # as inherited
+            "from jaxuvms.hardware.emulate import run_emulator; run_emulator()")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     try:
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/")
