@@ -96,6 +96,33 @@ def _compiled_profile(mode: str, params, dtype) -> dict:
             "custom_calls": entry.count("custom-call(")}
 
 
+def _timed_call(ctl, step, state, refs, rng, k):
+    """One call of a compiled step as the loop makes it (NumPy in, ``np.asarray`` of goal and
+    torque limit out) on sample ``k`` of ``refs`` with measurement noise: (state, seconds)."""
+    noisy = refs.position[k % 320] + rng.normal(0, 0.01, 4)
+    m = BenchMeasurement(noisy.astype(ctl.dtype), rng.normal(0, 0.1, 4).astype(ctl.dtype))
+    r = BenchReference(refs.position[k % 320].astype(ctl.dtype),
+                       refs.velocity[k % 320].astype(ctl.dtype))
+    tic = time.perf_counter()
+    state, command = step(ctl.params, state, m, r)
+    np.asarray(command.goal), np.asarray(command.torque_limit)
+    return state, time.perf_counter() - tic
+
+
+def numpy_yardstick():
+    """A NumPy function of about the compensator step's median, no JAX: twelve 4x4
+    matrix-vector products and tanh (a zero-argument callable)."""
+    rng = np.random.default_rng(1)
+    a, v = 0.5 * rng.random((4, 4)), rng.random(4)
+
+    def numpy_step():
+        x = v
+        for _ in range(12):
+            x = np.tanh(a @ x)
+        return x
+    return numpy_step
+
+
 def step_timing(mode: str, n: int) -> dict:
     """The loop's call of its compiled step, back to back and with Python work in between;
     back to back also in float32, and ``jax.jit(law.step)`` called on the pytrees (the loop's
@@ -117,14 +144,8 @@ def step_timing(mode: str, n: int) -> dict:
         for k in range(n):
             if busy:
                 sum(sum(x) for x in junk)  # ~1 ms of interpreter work, like the bus code
-            noisy = refs.position[k % 320] + rng.normal(0, 0.01, 4)
-            m = BenchMeasurement(noisy.astype(ctl.dtype), rng.normal(0, 0.1, 4).astype(ctl.dtype))
-            r = BenchReference(refs.position[k % 320].astype(ctl.dtype),
-                               refs.velocity[k % 320].astype(ctl.dtype))
-            tic = time.perf_counter()
-            state, command = step(ctl.params, state, m, r)
-            np.asarray(command.goal), np.asarray(command.torque_limit)
-            times.append(time.perf_counter() - tic)
+            state, seconds = _timed_call(ctl, step, state, refs, rng, k)
+            times.append(seconds)
         out[label] = _stats(times[n // 10:])  # drop the first 10 %
     out["compiled"] = _compiled_profile(mode, c.params, c.dtype)
     return out
@@ -132,19 +153,10 @@ def step_timing(mode: str, n: int) -> dict:
 
 def python_yardstick(n: int) -> dict:
     """What any Python call of this size gives on this machine, timed like ``step_timing``'s
-    back-to-back calls: a NumPy function of about the compensator step's median (twelve 4x4
-    matrix-vector products and tanh, no JAX), and an empty timing pair (the clock's own
+    back-to-back calls: ``numpy_yardstick``, and an empty timing pair (the clock's own
     jitter). The step's p99 is only as good as this p99 allows."""
-    rng = np.random.default_rng(1)
-    a, v = 0.5 * rng.random((4, 4)), rng.random(4)
-
-    def numpy_step(x):
-        for _ in range(12):
-            x = np.tanh(a @ x)
-        return x
-
     out = {}
-    for label, fn in (("numpy_function", lambda: numpy_step(v)), ("empty", lambda: None)):
+    for label, fn in (("numpy_function", numpy_yardstick()), ("empty", lambda: None)):
         times = []
         for _ in range(n):
             tic = time.perf_counter()
@@ -156,33 +168,23 @@ def python_yardstick(n: int) -> dict:
 
 def interleaved_rounds(per_round: int, rounds: int, warmup_s: float = 2.0) -> dict:
     """Item 1a of the module docstring: steps as the loop calls them (``jitted_compensator``,
-    float64), and the NumPy yardstick of ``python_yardstick``, in interleaved rounds."""
+    float64), and ``numpy_yardstick``, in interleaved rounds."""
     refs = reference_table(320, 16.0, np.float64)
     rng = np.random.default_rng(0)
-    a, v = 0.5 * np.random.default_rng(1).random((4, 4)), np.random.default_rng(2).random(4)
-
-    def numpy_step(x):
-        for _ in range(12):
-            x = np.tanh(a @ x)
-        return x
+    numpy_step = numpy_yardstick()
 
     def stepper(mode):
         c = jitted_compensator(mode, 16.0)
         state = [c.initial_state]
 
         def call(k):
-            m = BenchMeasurement(refs.position[k % 320] + rng.normal(0, 0.01, 4),
-                                 rng.normal(0, 0.1, 4))
-            r = BenchReference(refs.position[k % 320], refs.velocity[k % 320])
-            tic = time.perf_counter()
-            state[0], command = c.step(c.params, state[0], m, r)
-            np.asarray(command.goal), np.asarray(command.torque_limit)
-            return time.perf_counter() - tic
+            state[0], seconds = _timed_call(c, c.step, state[0], refs, rng, k)
+            return seconds
         return call
 
     def numpy_call(k):
         tic = time.perf_counter()
-        numpy_step(v)
+        numpy_step()
         return time.perf_counter() - tic
 
     calls = {"numpy_yardstick": numpy_call, **{mode: stepper(mode) for mode in MODES}}

@@ -93,8 +93,7 @@ def direction(g, s, y) -> np.ndarray:
 
 
 def _search(state: LbfgsState, p, value: Callable, opts: LbfgsOptions, expand: bool):
-    """Armijo backtracking (with doublings when ``expand``): (alpha, f, values used) or
-    (None, None, values used)."""
+    """Armijo backtracking (with doublings when ``expand``): (alpha or None, values used)."""
     slope = float(state.g @ p)
     alpha, used, accepted = 1.0, 0, None
     while used < opts.max_trials:
@@ -109,7 +108,7 @@ def _search(state: LbfgsState, p, value: Callable, opts: LbfgsOptions, expand: b
         else:
             alpha *= 0.1
     if accepted is None:
-        return None, None, used
+        return None, used
     if expand:
         while used < opts.max_trials:
             f = float(value(state.z + 2.0 * accepted[0] * p))
@@ -117,7 +116,7 @@ def _search(state: LbfgsState, p, value: Callable, opts: LbfgsOptions, expand: b
             if not (np.isfinite(f) and f < accepted[1]):
                 break
             accepted = (2.0 * accepted[0], f)
-    return accepted[0], accepted[1], used
+    return accepted[0], used
 
 
 def _capped(p, opts: LbfgsOptions):
@@ -136,14 +135,14 @@ def step(state: LbfgsState, value: Callable, value_and_grad: Callable,
     if with_pairs:
         p = _capped(direction(state.g, state.s, state.y), opts)
         if state.g @ p < 0:  # else not a descent direction (rounding): restart from -g
-            alpha, _, used = _search(state, p, value, opts, expand=False)
+            alpha, used = _search(state, p, value, opts, expand=False)
             values += used
         with_pairs = alpha is not None  # no decrease along it: drop the pairs, retry from -g
     if not with_pairs:
         gmax = float(np.max(np.abs(state.g)))
         if gmax > 0:
             p = -state.g * (opts.first_step / gmax)
-            alpha, _, used = _search(state, p, value, opts, expand=True)
+            alpha, used = _search(state, p, value, opts, expand=True)
             values += used
         if alpha is None:
             return state._replace(values=values, converged=True)
