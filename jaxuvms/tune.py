@@ -734,6 +734,14 @@ def adam_equivalents(n_gradients, grad_cost_ratio):
     return (np.arange(n_gradients) + 1) * grad_cost_ratio
 
 
+def method_losses(method: str, hist: dict) -> np.ndarray:
+    """The training loss of every iterate z[k] of a gradient method's history (Adam's last
+    iterate from its final forward evaluation)."""
+    if method == "adam":
+        return np.append(hist["loss"], hist["final_loss"])
+    return np.asarray(hist["loss"], np.float64)
+
+
 def method_curve(method: str, hist: dict, grad_cost_ratio: float):
     """(equivalents, loss): every training loss a gradient method knew, with the rollout
     equivalents it had spent when it knew it. Adam knows the loss of z[k] (k < iterations)
@@ -742,10 +750,10 @@ def method_curve(method: str, hist: dict, grad_cost_ratio: float):
     ``gradients`` value-and-gradients so far)."""
     if method == "adam":
         n = len(hist["loss"])
-        return (np.append(adam_equivalents(n, grad_cost_ratio), n * grad_cost_ratio + 1),
-                np.append(hist["loss"], hist["final_loss"]))
-    return (np.asarray(hist["values"]) + np.asarray(hist["gradients"]) * grad_cost_ratio,
-            np.asarray(hist["loss"], np.float64))
+        equivalents = np.append(adam_equivalents(n, grad_cost_ratio), n * grad_cost_ratio + 1)
+    else:
+        equivalents = np.asarray(hist["values"]) + np.asarray(hist["gradients"]) * grad_cost_ratio
+    return equivalents, method_losses(method, hist)
 
 
 def method_spent(method: str, hist: dict, grad_cost_ratio: float) -> float:
@@ -765,9 +773,7 @@ def equivalents_to_reach(equivalents, losses, target: float):
 
 def best_iterate(method: str, hist: dict) -> np.ndarray:
     """The iterate with the lowest logged training loss (Adam's last iterate included)."""
-    losses = (np.append(hist["loss"], hist["final_loss"]) if method == "adam"
-              else np.asarray(hist["loss"]))
-    return np.asarray(hist["z"][int(np.nanargmin(losses))])
+    return np.asarray(hist["z"][int(np.nanargmin(method_losses(method, hist)))])
 
 
 @functools.lru_cache(maxsize=8)
@@ -825,7 +831,7 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
     cmaes = (run_cmaes(problem, fwd, budget, out / f"{name}_cmaes_state.npz", resume, log)
              if budget > 0 else None)
     best_z = {m: best_iterate(m, h) for m, h in hists.items()}
-    finals = {m: float(np.nanmin(method_curve(m, h, ratio)[1])) for m, h in hists.items()}
+    finals = {m: float(np.nanmin(method_losses(m, h))) for m, h in hists.items()}
     tuned_method = min(finals, key=finals.get)  # lowest training loss (held-out not looked at)
     evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config)}
     for m in hists:
