@@ -45,6 +45,7 @@ import jax.numpy as jnp
 from jaxuvms.control.interface import Controller, all_finite
 from jaxuvms.control.references import joint_task, step_time
 from jaxuvms.dynamics import DEFAULT_DT, State, UVMSParams, state_is_valid, step
+from jaxuvms.dynamics.recursive import param_entries
 
 DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member counts as diverged
 
@@ -129,6 +130,8 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
     measures = contact is not None and "f_contact" in inspect.signature(
         controller.update).parameters
 
+    plant_entries = param_entries(plant)  # sliced once, not at every step
+
     def one(carry, k):
         state, cstate, acc, alive = carry
         ref = reference(k, dt)
@@ -137,7 +140,7 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
         sensed = {"f_contact": f_ee} if measures else {}
         cnew, tau = controller.update(ctrl_params, cstate, nominal, state.zeta, state.xi, ref, dt,
                                       **sensed)
-        new = step(plant, state, tau, dt, f_ee=f_ee, method=method)
+        new = step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
         valid = alive & state_is_valid(new, max_abs) & all_finite((tau, cnew))
         e = ref.pos - y if error is None else error(k, dt, ref, y, f_ee)
         acc = _accumulate(acc, e, tau, dt, valid)

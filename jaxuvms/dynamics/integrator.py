@@ -48,7 +48,8 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
     """Advance the plant by ``dt`` seconds with ``tau`` (and ``f_ee``) held constant.
 
     The stages work on the state's scalars (``recursive.derivative``), so under ``vmap`` the
-    whole step is elementwise arithmetic over the batch.
+    whole step is elementwise arithmetic over the batch. ``params``: ``UVMSParams`` or its
+    ``recursive.param_entries`` (what a loop over steps passes, converted once before it).
     """
     if method not in METHODS:
         raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
@@ -59,6 +60,7 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
 def _step(params, state, tau, dt, f_ee, method):
     """``step``, jitted: compiled once per shape (also when called eagerly, op by op the
     scalar form would dispatch thousands of tiny operations), inlined when traced."""
+    params = recursive.param_entries(params)  # sliced once per step, not per stage
     tau = recursive.entries(tau)
     f_ee = None if f_ee is None else recursive.entries(f_ee)
     zeta, xi = recursive.entries(state.zeta), recursive.entries(state.xi)
@@ -123,9 +125,11 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
     if n_steps % decimation:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
 
+    entries = recursive.param_entries(params)  # sliced once, not at every step
+
     def one(carry, _):
         state, diverged = carry
-        new = step(params, state, tau, dt, method=method)
+        new = step(entries, state, tau, dt, method=method)
         bad = diverged | ~state_is_valid(new)
         state = jax.tree_util.tree_map(lambda old, nw: jnp.where(bad, old, nw), state, new)
         return (state, bad), None

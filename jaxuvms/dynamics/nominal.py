@@ -100,8 +100,9 @@ def _torque(p: UVMSParams, zeta, xi, y, a):
         bodies.append((rc._to_body(r, c, nu), rc._to_body(r, c, u), rc._to_body(r, c, alpha),
                        rc._mtv(r, v_cur), rc._mtv(r, down)))
     bodies = rc._materialize(bodies, one)
+    local = rc._materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one)
     for i in range(3):
-        wrench.append(rc._from_body(rot[i], com[i], _body_wrench(p, i + 1, *bodies[i])))
+        wrench.append(rc._from_body(rot[i], com[i], local[i]))
     wrench = rc._materialize(wrench, one)
     total, h_q = wrench[3], [None] * 3
     for j in (2, 1, 0):

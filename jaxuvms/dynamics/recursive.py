@@ -16,8 +16,9 @@ does it, written as straight scalar arithmetic on Python tuples of JAX scalars:
 
 Why scalars: under ``vmap`` every scalar becomes one array over the batch and the whole
 step is elementwise arithmetic that XLA fuses into loops, instead of many small 6x6 and 9x9
-contractions per member (SPEC section 9); six stages are stored once each (``_materialize``)
-so that XLA does not recompute them in every consumer. Derivatives: ``_xi_dot`` is a
+contractions per member (SPEC section 9); eight stages are stored once each (``_materialize``)
+so that XLA does not recompute them in every consumer, and the parameters are read as
+``ParamEntries`` (converted once before a loop). Derivatives: ``_xi_dot`` is a
 ``custom_jvp`` with the analytical rule of forward dynamics, ``M^-1 (d tau - dID)``, where
 ``dID`` is forward mode through the reference path's inverse dynamics in matrix-vector form
 (``dynamics.generalized_torque``). benchmarks/README.md has the measurements.
@@ -30,6 +31,9 @@ the reference to 1e-12 (float64).
 
 from __future__ import annotations
 
+import dataclasses
+from collections import namedtuple
+
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
@@ -37,6 +41,38 @@ from jax.custom_derivatives import SymbolicZero
 from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import cholesky_factor_entries, cholesky_solve_factored
+
+ParamEntries = namedtuple("ParamEntries", [f.name for f in dataclasses.fields(UVMSParams)])
+ParamEntries.__doc__ = """``UVMSParams`` with every field as nested tuples of scalars (``param_entries``).
+
+Under ``vmap`` each scalar is then one contiguous array over the batch. Indexed inside a step
+instead, a stacked field (``added_mass`` (4, 6, 6), ...) is sliced at every evaluation and
+each of its entries read with a stride of the field's size, one cache line per member.
+Every function of this module (and ``integrator.step``) takes either form."""
+
+
+def _nested(a):
+    return a if a.ndim == 0 else tuple(_nested(a[k]) for k in range(a.shape[0]))
+
+
+def _stacked(x):
+    return jnp.stack([_stacked(v) for v in x]) if isinstance(x, tuple) else x
+
+
+def param_entries(p):
+    """``p`` (``UVMSParams``) as ``ParamEntries``; unchanged if it already is. Convert once
+    before a loop over steps: the conversion is a slice per entry."""
+    if isinstance(p, ParamEntries):
+        return p
+    return ParamEntries(*(_nested(jnp.asarray(getattr(p, f))) for f in ParamEntries._fields))
+
+
+def param_arrays(p):
+    """The ``UVMSParams`` of ``p`` (``ParamEntries`` or ``UVMSParams``)."""
+    if not isinstance(p, ParamEntries):
+        return p
+    return UVMSParams(**{f: _stacked(getattr(p, f)) for f in ParamEntries._fields})
+
 
 def _materialize(x, one):
     """Divide every scalar of the pytree ``x`` by ``one`` (a runtime 1, see ``derivative``).
@@ -105,7 +141,7 @@ def _congruence(r, m):
 
 
 def _matrix(arr):
-    return tuple(tuple(arr[i, j] for j in range(3)) for i in range(3))
+    return tuple(tuple(arr[i][j] for j in range(3)) for i in range(3))
 
 
 def _vector(arr):
@@ -115,7 +151,7 @@ def _vector(arr):
 def _sym_block(arr6, r0, c0):
     """3x3 block of a 6x6 inertia from its lower triangle (the reference reads the same)."""
     return tuple(
-        tuple(arr6[max(r0 + i, c0 + j), min(r0 + i, c0 + j)] for j in range(3)) for i in range(3)
+        tuple(arr6[max(r0 + i, c0 + j)][min(r0 + i, c0 + j)] for j in range(3)) for i in range(3)
     )
 
 
@@ -156,19 +192,33 @@ def _inertia_add(x, y):
     return ((_madd(x[0][0], y[0][0]), _madd(x[0][1], y[0][1])), _madd(x[1], y[1]))
 
 
-def _inertia_to_vehicle(rot, com, a, b, c):
+def _symmetric(m):
+    """``m`` read from its lower triangle (the upper entries are the same values)."""
+    return tuple(tuple(m[max(i, j)][min(i, j)] for j in range(3)) for i in range(3))
+
+
+def _symmetric_congruence(r, m):
+    """``r @ m @ r.T`` for a symmetric ``m``: ``(r m) r^T``, lower triangle only."""
+    rm = _mm(r, m)
+    return _symmetric(tuple(tuple(_dot(rm[i], r[j]) for j in range(3)) for i in range(3)))
+
+
+def _inertia_to_vehicle(rot, com, a, b, c, one):
     """``X^T M X`` for the body inertia ``[[a, b], [b^T, c]]`` at ``com`` (axes ``rot``).
 
     With ``T = [[I, -S(p)], [0, I]]`` and the rotated blocks ``a' = R a R^T`` (etc.):
     ``[[a', k], [k^T, c' + S(p) k - b'^T S(p)]]`` with ``k = b' - a' S(p)``. Rows of
-    ``m S(p)`` are ``row x p``, columns of ``S(p) m`` are ``p x column``.
+    ``m S(p)`` are ``row x p``, columns of ``S(p) m`` are ``p x column``. The rotated blocks
+    are stored (``_materialize``) before ``k`` and the last block use them: fused into those,
+    every entry recomputed the rotations it reads.
     """
-    a_r, b_r, c_r = _congruence(rot, a), _congruence(rot, b), _congruence(rot, c)
+    a_r, b_r, c_r = _materialize(
+        (_symmetric_congruence(rot, a), _congruence(rot, b), _symmetric_congruence(rot, c)), one)
     k = _madd(b_r, tuple(_scale(-1.0, _cross(row, com)) for row in a_r))
     s_k = _transpose(tuple(_cross(com, col) for col in _transpose(k)))
     bt_s = tuple(_cross(row, com) for row in _transpose(b_r))
     c_new = _madd(c_r, tuple(_sub(x, y) for x, y in zip(s_k, bt_s)))
-    return ((a_r, k), c_new)
+    return ((a_r, k), _symmetric(c_new))
 
 
 def _body_wrench(p: UVMSParams, i, nu, acc, v_cur, down):
@@ -304,8 +354,9 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
         r, c = rot[i], com[i]
         bodies.append((_to_body(r, c, vel), _to_body(r, c, acc), _mtv(r, v_cur), _mtv(r, down)))
     bodies = _materialize(bodies, one)
+    local = _materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one)
     for i in range(3):
-        wrench.append(_from_body(rot[i], com[i], _body_wrench(p, i + 1, *bodies[i])))
+        wrench.append(_from_body(rot[i], com[i], local[i]))
 
     if f_ee is not None:
         f = _mtv(r_v, tuple(f_ee))
@@ -322,7 +373,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
         b = _sym_block(ma, 0, 3)
         c = _madd(_sym_block(ma, 3, 3), _matrix(p.inertia[i]))
         inertias.append(((a, b), c) if i == 0 else _inertia_to_vehicle(
-            rot[i - 1], com[i - 1], a, b, c))
+            rot[i - 1], com[i - 1], a, b, c, one))
     inertias = _materialize(inertias, one)
     comp_i, comp_f = inertias[3], wrench[3]
     cols, h_q = [None] * 3, [None] * 3
@@ -430,6 +481,7 @@ def _inverse_dynamics(p: UVMSParams, zeta, xi, acc, f_ee):
     """``M acc + h - J_e^T f_ee`` (2.38) by the Jacobian path (``dynamics``), on lists."""
     from jaxuvms.dynamics import dynamics  # the reference; it imports this module
 
+    p = param_arrays(p)
     zeta, xi, acc = (jnp.stack(v, -1) for v in (zeta, xi, acc))
     tau = dynamics.generalized_torque(p, zeta, xi, xi, acc)
     if f_ee:

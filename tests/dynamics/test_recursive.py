@@ -143,6 +143,34 @@ def test_step_gradient_matches_reference_for_every_parameter_field(rng):
                                    err_msg=name)
 
 
+def test_param_entries_round_trip_and_give_the_same_step_and_gradient(rng):
+    """``ParamEntries`` (what rollouts pass to ``step``, converted once) is the same model:
+    round trip exact, one step equal bit for bit, and the gradient through the conversion
+    equals the gradient with respect to the arrays."""
+    params = _general_params(rng)
+    entries = recursive.param_entries(params)
+    assert recursive.param_entries(entries) is entries
+    back = recursive.param_arrays(entries)
+    for name in params.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(back, name), getattr(params, name), err_msg=name)
+    state = State(*map(jnp.asarray, random_state(rng, 1.0, 1.0)))
+    tau = jnp.asarray(rng.normal(size=9) * 20)
+    a, b = step(params, state, tau), step(entries, state, tau)
+    np.testing.assert_array_equal(a.zeta, b.zeta)
+    np.testing.assert_array_equal(a.xi, b.xi)
+
+    def loss(p, convert):
+        s = step(recursive.param_entries(p) if convert else p, state, tau,
+                 method="semi_implicit_euler")
+        return jnp.sum(s.xi ** 2)
+
+    g_arrays = jax.grad(loss)(params, False)
+    g_entries = jax.grad(loss)(params, True)
+    for name in params.__dataclass_fields__:
+        np.testing.assert_allclose(getattr(g_entries, name), getattr(g_arrays, name),
+                                   rtol=1e-12, atol=1e-15, err_msg=name)
+
+
 def test_step_runs_on_leading_batch_axes_and_under_vmap(rng):
     params = _general_params(rng)
     zeta = jnp.asarray(rng.uniform(-0.5, 0.5, (5, 9)))
