@@ -18,7 +18,10 @@ loop, its member axis sharded over all local devices (``jax.sharding.Mesh`` with
 ``NamedSharding(mesh, P("members"))``; gains and nominal model replicated). The last chunk is
 padded (copies of its last member, dropped afterwards), so every chunk has one shape and one
 compile. Draws are made on the host from the member index (``uncertainty.sample_unit``), so
-results do not depend on the chunk size or device count (tested to 1e-9 in float64).
+results do not depend on the chunk size or device count (tested to 1e-9 in float64). After the
+first chunk (which compiles), ``workers`` chunks run at once on host threads: on a CPU, where
+one XLA call leaves the cores partly idle between its small kernels, that is the way to fill
+them (results identical, tested).
 
 Chunk files. With an output folder, each finished chunk is written to
 ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) beside
@@ -56,6 +59,7 @@ import math
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -278,12 +282,16 @@ def assigned_chunks(n_chunks: int, process_index: int, process_count: int) -> li
 def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None = None,
               gains: dict | None = None, out=None, resume: bool = False,
               max_chunks: int | None = None, process_index: int | None = None,
-              process_count: int | None = None, devices=None, progress: bool = True) -> dict:
+              process_count: int | None = None, devices=None, progress: bool = True,
+              workers: int = 1) -> dict:
     """Run (or continue) a sweep; see the module docstring.
 
     ``gains``: ``{controller name: params}`` (e.g. from ``jaxuvms.gains.load_gains``); the
     others use their ``default_params``. ``max_chunks``: stop after running this many new
     chunks (a sweep split over sessions; with ``out``, continue later with ``resume``).
+    ``workers``: chunks run at once on that many host threads after the first (which
+    compiles); results do not depend on it. On a CPU two workers on two cores ran the closed
+    loop ~1.4x faster than one (benchmarks/README.md); use chunks of 256 or more members.
     Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
     {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
     "diverged_step"}}, "timing": {...}}``; ``config`` is the validated one (controllers and
@@ -300,6 +308,8 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         raise ValueError(f"max_chunks: must be an integer >= 0, got {max_chunks!r}")
     if resume and out is None:
         raise ValueError("resume: needs an output folder (out)")
+    if not (isinstance(workers, int) and not isinstance(workers, bool) and 1 <= workers <= 64):
+        raise ValueError(f"workers: must be an integer in [1, 64], got {workers!r}")
     multihost = process_index is None and process_count is None and jax.process_count() > 1
     if process_index is None and process_count is None:
         process_index, process_count = jax.process_index(), jax.process_count()
@@ -330,23 +340,25 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     mine = assigned_chunks(config.n_chunks, process_index, process_count)
 
     results = {name: {} for name in config.controllers}
-    timing = {"devices": len(devices), "padded_chunk": padded, "per_controller": {}}
+    timing = {"devices": len(devices), "padded_chunk": padded, "workers": workers,
+              "per_controller": {}}
     budget = math.inf if max_chunks is None else max_chunks
     stopped = False
     for name in config.controllers:
         controller = ALL_CONTROLLERS[name]
         fn = _chunk_function(task, controller, config.n_steps, config.method)
         cparams = jax.device_put(params[name], replicated)
-        todo = [c for c in mine if out is None or not _chunk_path(out, name, c).exists()]
-        ran, run_seconds, first_seconds = 0, 0.0, None
+        pending = []
         for c in mine:
             path = None if out is None else _chunk_path(out, name, c)
             if path is not None and path.exists():
                 results[name][c] = _load_chunk(path, chunks[c])
-                continue
-            if ran >= budget:
-                stopped = True
-                break
+            else:
+                pending.append(c)
+        now = pending if math.isinf(budget) else pending[:int(budget)]
+        stopped = len(now) < len(pending)
+
+        def run_chunk(c, fn=fn, cparams=cparams, name=name):
             t0 = time.perf_counter()
             ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0)
             plant = jax.device_put(_pad(ens.plant, padded), batched)
@@ -360,17 +372,24 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
                       "rms_effort": metrics.rms_effort[:n],
                       "diverged": diverged[:n], "diverged_step": diverged_step[:n]}
             arrays = {k: np.asarray(v) for k, v in arrays.items()}
-            if path is not None:
-                _save_chunk(path, arrays)
-            results[name][c] = arrays
-            seconds = time.perf_counter() - t0
-            ran += 1
+            if out is not None:
+                _save_chunk(_chunk_path(out, name, c), arrays)
+            return c, arrays, time.perf_counter() - t0
+
+        ran, first_seconds, run_seconds = 0, None, 0.0
+        # the first chunk alone (it compiles), then the others on ``workers`` threads at once
+        for group, threads in ((now[:1], 1), (now[1:], workers)):
+            t0 = time.perf_counter()
+            for c, arrays, seconds in _run_chunks(run_chunk, group, threads):
+                results[name][c] = arrays
+                ran += 1
+                if progress:
+                    _progress(name, ran, len(pending), len(chunks[c]), seconds,
+                              int(np.sum(arrays["diverged"])), workers)
             if first_seconds is None:
-                first_seconds = seconds
+                first_seconds = time.perf_counter() - t0 if group else None
             else:
-                run_seconds += seconds
-            if progress:
-                _progress(name, ran, len(todo), n, seconds, int(np.sum(arrays["diverged"])))
+                run_seconds = time.perf_counter() - t0
         budget -= ran
         timing["per_controller"][name] = {
             "chunks_run": ran,
@@ -402,11 +421,26 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
             "members": members, "timing": timing}
 
 
-def _progress(name, done, total, n, seconds, diverged):
+def _run_chunks(run_chunk, chunks, workers):
+    """``run_chunk(c)`` for each chunk, results in order: in this thread, or on ``workers``
+    threads at once (XLA releases the GIL while a chunk executes, so chunks overlap on the
+    cores). Stopping early (an exception, Ctrl-C) cancels the chunks not yet started; those
+    running finish and are saved."""
+    if workers == 1:
+        yield from map(run_chunk, chunks)
+        return
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxuvms-sweep")
+    try:
+        yield from pool.map(run_chunk, chunks)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _progress(name, done, total, n, seconds, diverged, workers=1):
     """One line per chunk on stderr; the ETA assumes the remaining chunks take as long as this
-    one (the first includes the compile)."""
+    one (the first includes the compile), ``workers`` at a time."""
     rate = n / seconds if seconds > 0 else float("inf")
-    eta = (total - done) * seconds
+    eta = (total - done) * seconds / workers
     print(f"sweep {name}: chunk {done}/{total}, {n} members in {seconds:.1f} s "
           f"({rate:.1f} members/s), {diverged} diverged, ETA {eta:.0f} s",
           file=sys.stderr, flush=True)
@@ -456,6 +490,9 @@ def add_sweep_parser(sub):
                    help="continue the sweep in --out (its manifest must match)")
     p.add_argument("--max-chunks", type=int, default=None,
                    help="stop after this many new chunks (continue later with --resume)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="chunks run at once on this many threads after the first (default "
+                        "%(default)s; 2 on a 2-core CPU with --chunk 512 or more)")
     p.set_defaults(func=cmd_sweep)
     return p
 
@@ -487,7 +524,7 @@ def cmd_sweep(args) -> int:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
                                  f"swept controllers {list(config.controllers)}")
         result = run_sweep(config, spec, gains, out=args.out, resume=args.resume,
-                           max_chunks=args.max_chunks)
+                           max_chunks=args.max_chunks, workers=args.workers)
     except (ValueError, OSError) as exc:
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2

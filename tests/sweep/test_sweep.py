@@ -66,6 +66,41 @@ def test_interrupted_sweep_resumes_to_identical_results(tmp_path, chunked):
     assert_members_close(direct, {k: v[:5] for k, v in chunked.items()})
 
 
+def test_workers_give_the_same_members_and_stop_cleanly(tmp_path, chunked, monkeypatch):
+    """Chunks run on two threads at once: same members bit for bit; a chunk that fails stops
+    the sweep with its error, the chunks before it are saved, and a resume completes it."""
+    config = SweepConfig(**{**CONFIG.__dict__, "chunk": 1, "members": 6})
+    direct = run_sweep(config, SPEC, progress=False)["members"]["BS"]
+    threaded = run_sweep(config, SPEC, progress=False, workers=2)
+    assert threaded["timing"]["workers"] == 2
+    for key in MEMBER_FIELDS:
+        np.testing.assert_array_equal(threaded["members"]["BS"][key], direct[key], err_msg=key)
+
+    import jaxuvms.sweep as sweep
+
+    real = sweep.sample_ensemble
+
+    def failing(spec, indices, *args, **kwargs):
+        if 3 in indices:
+            raise RuntimeError("member 3 fails")
+        return real(spec, indices, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "sample_ensemble", failing)
+    out = tmp_path / "sweep"
+    with pytest.raises(RuntimeError, match="member 3 fails"):
+        run_sweep(config, SPEC, out=out, progress=False, workers=2)
+    saved = {p.name for p in (out / "chunks" / "BS").glob("chunk_*.npz")}
+    assert {f"chunk_{c:06d}.npz" for c in (0, 1, 2)} <= saved
+    assert "chunk_000003.npz" not in saved
+    monkeypatch.setattr(sweep, "sample_ensemble", real)
+    resumed = run_sweep(config, SPEC, out=out, resume=True, progress=False, workers=2)
+    assert resumed["complete"]
+    for key in MEMBER_FIELDS:
+        np.testing.assert_array_equal(resumed["members"]["BS"][key], direct[key], err_msg=key)
+    with pytest.raises(ValueError, match=r"workers: must be an integer in \[1, 64\]"):
+        run_sweep(config, SPEC, progress=False, workers=0)
+
+
 def test_resume_refuses_a_different_sweep(tmp_path):
     config = SweepConfig(**{**CONFIG.__dict__, "chunk": 1, "members": 3})
     out = tmp_path / "sweep"
@@ -176,6 +211,7 @@ def test_cli_sweep_writes_the_report(tmp_path, batch8):
     (["--task", "force", "--controller", "TS"], "controllers: the force task takes"),
     (["--task", "triangle", "--dt", "0.005"], "dt: must be in (0, 0.002]"),
     (["--task", "plane"], "invalid choice"),
+    (["--workers", "0"], "workers: must be an integer in [1, 64]"),
 ])
 def test_cli_sweep_rejects_bad_arguments(tmp_path, argv, message):
     proc = subprocess.run([sys.executable, "-m", "jaxuvms", "sweep", "--out",
