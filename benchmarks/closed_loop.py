@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Closed-loop throughput and gradient cost of jaxuvms.control.closed_loop on this machine.
 
-    python benchmarks/closed_loop.py [--quick] [--out FILE.json]
+    python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--out FILE.json]
 
 In one process:
   1. Forward closed loop (hydrodynamic plant with current + controller with its mismatched
@@ -20,6 +20,12 @@ In one process:
      (see step_throughput.py), XLA's FLOP count per member-step (cost analysis of one vmapped
      evaluation); the rest of the closed loop is the rollout's bookkeeping (reference, validity
      checks, metrics, selects).
+  5. The issue's "must" in interleaved rounds (``measure_yardstick``; alone with
+     --yardstick-only): the DL float64 closed loop on 2048 members, as one call and as two
+     Python threads running half the batch each (what ``run_sweep(workers=2)`` does with
+     chunks), against MuJoCo's batched rollout of the same 2048 members on 1 and 2 threads,
+     each timed once per round (--rounds, default 7); medians, bests, and in how many rounds
+     DL on two threads beat MuJoCo on two.
 Results go to --out (default benchmarks/results/closed_loop.json), rewritten after every
 measurement, so an interrupted run keeps what it measured.
 """
@@ -32,6 +38,8 @@ import os
 import platform
 import sys
 import time
+
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -114,6 +122,70 @@ def measure_forward(controller, dtype_name, batch, n_steps):
             "load_average": os.getloadavg()}
 
 
+def _split_runner(controller, dtype_name, batch, n_steps, threads):
+    """A callable running the forward closed loop on ``batch`` members: one call on the whole
+    batch (``threads == 1``) or the batch split into ``threads`` equal parts run at once from
+    that many Python threads (XLA releases the GIL while it executes), and its compile time."""
+    dtype = jnp.dtype(dtype_name)
+    params = controller.default_params(dtype)
+    plants = _plants(batch, dtype)
+    nominal = nominal_model(scenario_plant("default", dtype))
+    state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
+    size = batch // threads
+    parts = [jax.tree_util.tree_map(lambda a, i=i: a[i * size:(i + 1) * size], plants)
+             for i in range(threads)]
+    start = time.perf_counter()
+    compiled = _forward_fn(controller, n_steps).lower(params, nominal, parts[0], state0).compile()
+    compile_s = time.perf_counter() - start
+    if threads == 1:
+        return (lambda: jax.block_until_ready(compiled(params, nominal, parts[0], state0))), \
+            compile_s
+    pool = ThreadPoolExecutor(threads)
+
+    def run():
+        futures = [pool.submit(lambda p: jax.block_until_ready(compiled(params, nominal, p,
+                                                                        state0)), part)
+                   for part in parts]
+        return [f.result() for f in futures]
+    return run, compile_s
+
+
+def measure_yardstick(batch=2048, n_steps=200, rounds=7):
+    """The issue's "must" in interleaved rounds: DL float64 closed loop (one call; two threads
+    on half the batch each) and MuJoCo's batched rollout (1 and 2 threads) on ``batch``
+    members, each timed once per round, so that a change of machine load hits all alike."""
+    contenders = {}
+    compile_s = {}
+    for threads in (1, 2):
+        run, compile_s[f"dl_{threads}_thread"] = _split_runner(DL, "float64", batch, n_steps,
+                                                              threads)
+        contenders[f"dl_{threads}_thread"] = (run, batch * n_steps)
+    mujoco = _mujoco_batched(batch, n_steps)
+    if mujoco is not None:
+        for threads in (1, 2):
+            contenders[f"mujoco_{threads}_thread"] = (mujoco(threads), batch * n_steps)
+    times = {name: [] for name in contenders}
+    for name, (run, _) in contenders.items():
+        run()  # warm-up
+    for _ in range(rounds):
+        for name, (run, member_steps) in contenders.items():
+            start = time.perf_counter()
+            run()
+            times[name].append(1e6 * (time.perf_counter() - start) / member_steps)
+    out = {"batch": batch, "n_steps": n_steps, "rounds": rounds, "compile_s": compile_s,
+           "us_per_member_step": times,
+           "median_us": {k: float(np.median(v)) for k, v in times.items()},
+           "best_us": {k: float(np.min(v)) for k, v in times.items()},
+           "load_average": os.getloadavg()}
+    if mujoco is not None:
+        out["dl_2_thread_over_mujoco_2_thread"] = {
+            "median": out["median_us"]["dl_2_thread"] / out["median_us"]["mujoco_2_thread"],
+            "best": out["best_us"]["dl_2_thread"] / out["best_us"]["mujoco_2_thread"],
+            "rounds_faster": int(sum(a < b for a, b in zip(times["dl_2_thread"],
+                                                           times["mujoco_2_thread"])))}
+    return out
+
+
 def _memory(compiled):
     mem = compiled.memory_analysis()
     if mem is None:
@@ -150,6 +222,31 @@ def measure_reverse(batch, n_steps, decimation, checkpoint):
     return out
 
 
+def _mujoco_batched(batch, nstep):
+    """``rollout(threads)``: a callable running ``mujoco.rollout`` on ``batch`` members of the
+    rigid-only model for ``nstep`` steps on that many threads (None without mujoco)."""
+    try:
+        import mujoco
+        from mujoco import rollout as mj_rollout
+    except ImportError:
+        return None
+    from jaxuvms.interop.mujoco import mujoco_model
+
+    model = mujoco_model(rigid_body_only(seed_uvms()))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetData(model, data)
+    state = np.zeros((1, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    states = np.repeat(state, batch, axis=0)
+    out = np.empty((batch, nstep, state.shape[1]))
+
+    def rollout(threads):
+        datas = [mujoco.MjData(model) for _ in range(threads)]
+        pool = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
+        return lambda: pool.rollout(model, datas, states, nstep=nstep, state=out)
+    return rollout
+
+
 def measure_mujoco(n_steps):
     try:
         import mujoco
@@ -172,19 +269,16 @@ def measure_mujoco(n_steps):
     mj_rollout.rollout(model, data, state, nstep=n_steps)
     rollout_us = 1e6 * (time.perf_counter() - start) / n_steps
     batched = {}
-    batch, nstep = 1024, max(20, n_steps // 20)
-    states = np.repeat(state, batch, axis=0)
-    out = np.empty((batch, nstep, state.shape[1]))
+    rollout = _mujoco_batched(1024, max(20, n_steps // 20))
     for threads in (1, 2):
-        datas = [mujoco.MjData(model) for _ in range(threads)]
-        with mj_rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
-            pool.rollout(model, datas, states, nstep=2, state=out[:, :2])  # warm-up
-            best = np.inf
-            for _ in range(3):
-                start = time.perf_counter()
-                pool.rollout(model, datas, states, nstep=nstep, state=out)
-                best = min(best, time.perf_counter() - start)
-        batched[f"{threads}_thread"] = 1e6 * best / (batch * nstep)
+        run = rollout(threads)
+        run()  # warm-up
+        best = np.inf
+        for _ in range(3):
+            start = time.perf_counter()
+            run()
+            best = min(best, time.perf_counter() - start)
+        batched[f"{threads}_thread"] = 1e6 * best / (1024 * max(20, n_steps // 20))
     return {"mj_step_python_loop_us": loop_us, "rollout_c_loop_us": rollout_us,
             "rollout_batched_1024_us": batched,
             "model": "rigid-only UVMS MJCF (jaxuvms.interop.mujoco), RK4, 1 ms",
@@ -273,7 +367,12 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer batch sizes, shorter horizons")
     ap.add_argument("--full", action="store_true", help="include batch 16384")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "closed_loop.json"))
+    ap.add_argument("--yardstick-only", action="store_true",
+                    help="only the interleaved rounds of DL against MuJoCo (item 5)")
+    ap.add_argument("--rounds", type=int, default=7, help="rounds of the yardstick (item 5)")
     args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error(f"--rounds: must be >= 1, got {args.rounds}")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     batches = (1, 1024) if args.quick else (1, 16, 256, 1024, 4096)
     if args.full:
@@ -283,7 +382,19 @@ def main(argv=None):
                         "date": time.strftime("%Y-%m-%d %H:%M:%S"), "jax": jax.__version__,
                         "backend": jax.default_backend(), "cpu": platform.processor(),
                         "cpus": os.cpu_count(), "load_average_start": os.getloadavg()},
-               "mujoco": None, "parts": None, "forward": [], "reverse": []}
+               "mujoco": None, "parts": None, "forward": [], "reverse": [],
+               "yardstick_rounds": None}
+
+    def yardstick_rounds():
+        results["yardstick_rounds"] = r = measure_yardstick(rounds=args.rounds)
+        _write(args.out, results)
+        print("[yardstick rounds] median us/member-step", r["median_us"], "best",
+              r["best_us"], "DL 2 threads / MuJoCo 2 threads",
+              r.get("dl_2_thread_over_mujoco_2_thread"), flush=True)
+
+    if args.yardstick_only:
+        yardstick_rounds()
+        return 0
     results["mujoco"] = measure_mujoco(2000 if args.quick else 20000)
     print("[mujoco]", results["mujoco"], flush=True)
     _write(args.out, results)
@@ -311,6 +422,7 @@ def main(argv=None):
             print(f"[reverse] DL_SMOOTH B=8 T={n_steps} checkpoint={checkpoint}: gradient "
                   f"{r['gradient_over_forward']:.2f}x forward, temp "
                   f"{mem.get('temp_bytes', float('nan')) / 2**20:.2f} MiB", flush=True)
+    yardstick_rounds()
     results["meta"]["load_average_end"] = os.getloadavg()
     results["yardstick"] = _yardstick(results)
     print("[yardstick]", results["yardstick"], flush=True)

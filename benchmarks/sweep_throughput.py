@@ -5,11 +5,14 @@ For each device count (a child process per count, ``XLA_FLAGS=--xla_force_host_p
 device_count=N`` set before JAX starts) the sweep of the joint task under ``default_spec()``
 runs ``members`` members as one chunk, twice: the first call includes the compile, the
 second is timed end to end (host sampling, transfer, closed loop, results back). At the largest
-member count the smaller chunk sizes are timed as well (their functions are already compiled).
+member count the smaller chunk sizes are timed as well (their functions are already compiled),
+with each ``--workers`` count (chunks run at once on that many host threads).
 Every record carries the load average at that moment: the machine is shared.
 
     python benchmarks/sweep_throughput.py                      # BS, 2 s, members 16 128 1024
     python benchmarks/sweep_throughput.py --controller DL --members 16 64 256 1024 --devices 1 2
+    python benchmarks/sweep_throughput.py --controller DL --members 512 2048 --devices 1 \
+        --workers 1 2 --duration 1
 """
 
 from __future__ import annotations
@@ -34,14 +37,14 @@ def child(args) -> None:
     spec = default_spec()
     records = []
 
-    def timed(members, chunk):
+    def timed(members, chunk, workers=1):
         config = SweepConfig(controllers=(args.controller,), members=members, chunk=chunk,
                              duration=args.duration, dtype=args.dtype)
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        res = run_sweep(config, spec, progress=False)
+        res = run_sweep(config, spec, progress=False, workers=workers)
         wall = time.perf_counter() - t0
-        return {"devices": args.child, "members": members, "chunk": chunk,
+        return {"devices": args.child, "members": members, "chunk": chunk, "workers": workers,
                 "n_steps": config.n_steps, "wall_s": wall,
                 "member_steps_per_s": members * config.n_steps / wall,
                 "us_per_member_step": wall / (members * config.n_steps) * 1e6,
@@ -56,9 +59,10 @@ def child(args) -> None:
         print(json.dumps(rec), flush=True)
     largest = max(args.members)
     for chunk in sorted(m for m in args.members if m < largest):
-        rec = timed(largest, chunk)
-        records.append(rec)
-        print(json.dumps(rec), flush=True)
+        for workers in args.workers:
+            rec = timed(largest, chunk, workers)
+            records.append(rec)
+            print(json.dumps(rec), flush=True)
 
 
 def main():
@@ -70,6 +74,9 @@ def main():
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" /
                    "sweep_throughput.json")
+    p.add_argument("--workers", type=int, nargs="+", default=[1],
+                   help="run_sweep workers to time at the largest member count with the "
+                        "smaller chunk sizes")
     p.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child is not None:
@@ -87,12 +94,13 @@ def main():
                              f" --xla_force_host_platform_device_count={n}").strip()}
         cmd = [sys.executable, __file__, "--child", str(n), "--controller", args.controller,
                "--duration", str(args.duration), "--dtype", args.dtype, "--members",
-               *map(str, args.members)]
+               *map(str, args.members), "--workers", *map(str, args.workers)]
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
         for line in proc.stdout:
             rec = json.loads(line)
             result["records"].append(rec)
-            print(f"devices {rec['devices']} members {rec['members']:5d} chunk {rec['chunk']:5d}: "
+            print(f"devices {rec['devices']} members {rec['members']:5d} chunk {rec['chunk']:5d} "
+                  f"workers {rec['workers']}: "
                   f"{rec['us_per_member_step']:7.2f} us/member-step "
                   f"({rec['member_steps_per_s']:.3g} member-steps/s), load "
                   f"{rec['load_before']:.1f}-{rec['load_after']:.1f}", flush=True)
