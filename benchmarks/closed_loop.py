@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Closed-loop throughput and gradient cost of jaxuvms.control.closed_loop on this machine.
 
-    python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--out FILE.json]
+    python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--profile]
+                                     [--out FILE.json]
 
 In one process:
   1. Forward closed loop (hydrodynamic plant with current + controller with its mismatched
@@ -26,6 +27,9 @@ In one process:
      chunks), against MuJoCo's batched rollout of the same 2048 members on 1 and 2 threads,
      each timed once per round (--rounds, default 7); medians, bests, and in how many rounds
      DL on two threads beat MuJoCo on two.
+  6. With --profile only: where the DL loop's time goes (``profile_stages``), kernel time per
+     part (plant, nominal model, controller and rollout) and per stage of the fast path, from
+     an XLA trace of one run at B = 1024 (20 steps).
 Results go to --out (default benchmarks/results/closed_loop.json), rewritten after every
 measurement, so an interrupted run keeps what it measured.
 """
@@ -38,6 +42,10 @@ import os
 import platform
 import sys
 import time
+
+if "--profile" in sys.argv:  # XLA reads its flags when the backend starts: before jax
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_cpu_enable_xprof_traceme=true").strip()
 
 from concurrent.futures import ThreadPoolExecutor
 
@@ -184,6 +192,60 @@ def measure_yardstick(batch=2048, n_steps=200, rounds=7):
             "rounds_faster": int(sum(a < b for a, b in zip(times["dl_2_thread"],
                                                            times["mujoco_2_thread"])))}
     return out
+
+
+def profile_stages(batch=1024, n_steps=20, trace_dir=None):
+    """Where the DL closed loop's time goes: one run under ``jax.profiler`` with XLA's
+    per-kernel trace events (``--xla_cpu_enable_xprof_traceme``, set by ``--profile`` before
+    JAX starts), each kernel's time attributed through its HLO metadata to the plant step or
+    the controllers' nominal model and to the fast path's stage (``recursive._materialize``'s
+    ``stage_<name>`` scopes; kernels outside a stage count as "other" of their part, e.g. the
+    plant's Cholesky factor and solve). Kernel time summed over threads."""
+    import collections
+    import glob
+    import gzip
+    import re
+    import tempfile
+
+    dtype = jnp.float64
+    params = DL.default_params(dtype)
+    plants = _plants(batch, dtype)
+    nominal = nominal_model(scenario_plant("default", dtype))
+    state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
+    compiled = _forward_fn(DL, n_steps).lower(params, nominal, plants, state0).compile()
+    jax.block_until_ready(compiled(params, nominal, plants, state0))  # warm-up
+    part_of = {}
+    for name, op in re.findall(r'\n\s*%?(\S+) = .*?op_name="([^"]*)"', compiled.as_text()):
+        part = ("nominal model" if "nominal_torque" in op else
+                "plant" if "jit(_step)" in op else "controller and rollout")
+        stage = re.search(r"stage_(\w+)", op)
+        part_of[name] = (part, stage.group(1) if stage else "other")
+    trace_dir = trace_dir or tempfile.mkdtemp(prefix="jaxuvms_profile_")
+    start = time.perf_counter()
+    jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
+    jax.block_until_ready(compiled(params, nominal, plants, state0))
+    jax.profiler.stop_trace()
+    wall = time.perf_counter() - start
+    traces = sorted(glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True))
+    with gzip.open(traces[-1]) as f:
+        events = json.load(f)
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    us, calls = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and e.get("name") in part_of:
+            us[part_of[e["name"]]] += e["dur"]
+            calls[part_of[e["name"]]] += 1
+    total = sum(us.values())
+    if not total:
+        return {"skipped": "no per-kernel events in the trace (run with --profile, which sets "
+                           "--xla_cpu_enable_xprof_traceme=true before JAX starts)"}
+    rows = [{"part": part, "stage": stage, "kernel_us_per_member_step": t / (batch * n_steps),
+             "share": t / total, "kernels_per_step": calls[(part, stage)] / n_steps}
+            for (part, stage), t in us.most_common()]
+    return {"batch": batch, "n_steps": n_steps, "trace_dir": trace_dir,
+            "wall_s_traced_run": wall, "kernels_per_step": sum(calls.values()) / n_steps,
+            "kernel_us_per_member_step": total / (batch * n_steps), "rows": rows,
+            "load_average": os.getloadavg()}
 
 
 def _memory(compiled):
@@ -370,6 +432,8 @@ def main(argv=None):
     ap.add_argument("--yardstick-only", action="store_true",
                     help="only the interleaved rounds of DL against MuJoCo (item 5)")
     ap.add_argument("--rounds", type=int, default=7, help="rounds of the yardstick (item 5)")
+    ap.add_argument("--profile", action="store_true",
+                    help="only the kernel time per part and stage of the DL loop (item 6)")
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds: must be >= 1, got {args.rounds}")
@@ -394,6 +458,14 @@ def main(argv=None):
 
     if args.yardstick_only:
         yardstick_rounds()
+        return 0
+    if args.profile:
+        results["profile"] = r = profile_stages()
+        _write(args.out, results)
+        for row in r.get("rows", []):
+            print(f"[profile] {row['part']:24s} {row['stage']:16s} {100 * row['share']:5.1f}%  "
+                  f"{row['kernels_per_step']:6.0f} kernels/step", flush=True)
+        print("[profile]", {k: v for k, v in r.items() if k != "rows"}, flush=True)
         return 0
     results["mujoco"] = measure_mujoco(2000 if args.quick else 20000)
     print("[mujoco]", results["mujoco"], flush=True)

@@ -69,10 +69,10 @@ def _body_wrench(p: UVMSParams, i, nu, u, alpha, v_cur, down):
 def _torque(p: UVMSParams, zeta, xi, y, a):
     """``M a + C(xi) y + D + G + H_c`` as a list of 9 scalars from lists of 9 scalars."""
     one = rc._runtime_one(zeta)
-    sin, cos = rc._materialize(rc.trig(zeta), one)
+    sin, cos = rc._materialize(rc.trig(zeta), one, "trig")
     r_v = rc._vehicle_rotation(sin, cos)
     rot, com, joints, _ = rc._arm(p, sin, cos)
-    r_v, rot, com, joints = rc._materialize((r_v, rot, com, joints), one)
+    r_v, rot, com, joints = rc._materialize((r_v, rot, com, joints), one, "kinematics")
     v_cur = rc._mtv(r_v, rc._vector(p.current))
     down = r_v[2]
 
@@ -99,11 +99,12 @@ def _torque(p: UVMSParams, zeta, xi, y, a):
         r, c = rot[i], com[i]
         bodies.append((rc._to_body(r, c, nu), rc._to_body(r, c, u), rc._to_body(r, c, alpha),
                        rc._mtv(r, v_cur), rc._mtv(r, down)))
-    bodies = rc._materialize(bodies, one)
-    local = rc._materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one)
+    bodies = rc._materialize(bodies, one, "body_motion")
+    local = rc._materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one,
+                            "body_wrench")
     for i in range(3):
         wrench.append(rc._from_body(rot[i], com[i], local[i]))
-    wrench = rc._materialize(wrench, one)
+    wrench = rc._materialize(wrench, one, "wrench")
     total, h_q = wrench[3], [None] * 3
     for j in (2, 1, 0):
         if j < 2:

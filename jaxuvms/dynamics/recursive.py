@@ -43,7 +43,7 @@ from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import cholesky_factor_entries, cholesky_solve_factored
 
 ParamEntries = namedtuple("ParamEntries", [f.name for f in dataclasses.fields(UVMSParams)])
-ParamEntries.__doc__ = """``UVMSParams`` with every field as nested tuples of scalars (``param_entries``).
+ParamEntries.__doc__ = """``UVMSParams`` as nested tuples of scalars (``param_entries``).
 
 Under ``vmap`` each scalar is then one contiguous array over the batch. Indexed inside a step
 instead, a stacked field (``added_mass`` (4, 6, 6), ...) is sliced at every evaluation and
@@ -74,7 +74,7 @@ def param_arrays(p):
     return UVMSParams(**{f: _stacked(getattr(p, f)) for f in ParamEntries._fields})
 
 
-def _materialize(x, one):
+def _materialize(x, one, stage):
     """Divide every scalar of the pytree ``x`` by ``one`` (a runtime 1, see ``derivative``).
 
     XLA:CPU fuses cheap elementwise producers into every consumer, duplicating them: written
@@ -82,9 +82,12 @@ def _materialize(x, one):
     "expensive" to XLA's fusion pass and is never duplicated, so it is computed once and
     stored, and so is everything before it. Dividing a stage's results by a 1 that XLA cannot
     fold cuts the graph into stages computed once each (an ``optimization_barrier`` does not:
-    XLA:CPU removes it before fusion). Exact: ``x / 1 == x``.
+    XLA:CPU removes it before fusion). Exact: ``x / 1 == x``. ``stage`` names the stage's
+    operations (``stage_<name>`` in the HLO metadata; ``benchmarks/closed_loop.py --profile``
+    reports kernel time per stage).
     """
-    return jax.tree_util.tree_map(lambda a: a / one, x)
+    with jax.named_scope(f"stage_{stage}"):  # names the stage in XLA profiles
+        return jax.tree_util.tree_map(lambda a: a / one, x)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -213,7 +216,8 @@ def _inertia_to_vehicle(rot, com, a, b, c, one):
     every entry recomputed the rotations it reads.
     """
     a_r, b_r, c_r = _materialize(
-        (_symmetric_congruence(rot, a), _congruence(rot, b), _symmetric_congruence(rot, c)), one)
+        (_symmetric_congruence(rot, a), _congruence(rot, b), _symmetric_congruence(rot, c)), one,
+        "rotated_inertia")
     k = _madd(b_r, tuple(_scale(-1.0, _cross(row, com)) for row in a_r))
     s_k = _transpose(tuple(_cross(com, col) for col in _transpose(k)))
     bt_s = tuple(_cross(row, com) for row in _transpose(b_r))
@@ -336,7 +340,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
     """M (lower triangle, nested lists) and ``h - J_e^T f_ee`` (list of 9) by CRBA + RNEA."""
     r_v = _vehicle_rotation(sin, cos)
     rot, com, joints, tip = _arm(p, sin, cos)
-    r_v, rot, com, joints, tip = _materialize((r_v, rot, com, joints, tip), one)
+    r_v, rot, com, joints, tip = _materialize((r_v, rot, com, joints, tip), one, "kinematics")
     v_cur = _mtv(r_v, _vector(p.current))  # current, vehicle frame
     down = r_v[2]  # inertial z (down) in the vehicle frame
     dq = [xi[6], xi[7], xi[8]]
@@ -353,8 +357,9 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
         acc = a_i if acc is None else (_add(acc[0], a_i[0]), _add(acc[1], a_i[1]))
         r, c = rot[i], com[i]
         bodies.append((_to_body(r, c, vel), _to_body(r, c, acc), _mtv(r, v_cur), _mtv(r, down)))
-    bodies = _materialize(bodies, one)
-    local = _materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one)
+    bodies = _materialize(bodies, one, "body_motion")
+    local = _materialize([_body_wrench(p, i + 1, *bodies[i]) for i in range(3)], one,
+                         "body_wrench")
     for i in range(3):
         wrench.append(_from_body(rot[i], com[i], local[i]))
 
@@ -363,7 +368,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
         ext = (_scale(-1.0, f), _scale(-1.0, _cross(tip, f)))
         wrench[3] = (_add(wrench[3][0], ext[0]), _add(wrench[3][1], ext[1]))
 
-    wrench = _materialize(wrench, one)
+    wrench = _materialize(wrench, one, "wrench")
     # composite wrenches and inertias, from the tip inwards
     inertias = []
     for i in range(4):
@@ -374,7 +379,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
         c = _madd(_sym_block(ma, 3, 3), _matrix(p.inertia[i]))
         inertias.append(((a, b), c) if i == 0 else _inertia_to_vehicle(
             rot[i - 1], com[i - 1], a, b, c, one))
-    inertias = _materialize(inertias, one)
+    inertias = _materialize(inertias, one, "inertia")
     comp_i, comp_f = inertias[3], wrench[3]
     cols, h_q = [None] * 3, [None] * 3
     for j in (2, 1, 0):
@@ -386,7 +391,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
     comp_i = _inertia_add(comp_i, inertias[0])
     comp_f = (_add(comp_f[0], wrench[0][0]), _add(comp_f[1], wrench[0][1]))
 
-    cols, h_q, comp_i, comp_f = _materialize((cols, h_q, comp_i, comp_f), one)
+    cols, h_q, comp_i, comp_f = _materialize((cols, h_q, comp_i, comp_f), one, "composite")
     (a, k), c = comp_i
     low = [[None] * 9 for _ in range(9)]
     for r in range(3):
@@ -438,7 +443,7 @@ def derivative(p: UVMSParams, zeta, xi, tau, f_ee=None):
 def _xi_dot_and_factor(p: UVMSParams, zeta, xi, tau, f_ee):
     """xi_dot (list of 9) by CRBA + RNEA, and the Cholesky factor of M it solved with."""
     one = _runtime_one(zeta)
-    sin, cos = _materialize(trig(zeta), one)
+    sin, cos = _materialize(trig(zeta), one, "trig")
     low, bias = _mass_and_bias(p, zeta, xi, sin, cos, one, f_ee or None)
     factor = cholesky_factor_entries(lambda r, c: low[r][c], 9)
     return cholesky_solve_factored(factor, [tau[k] - bias[k] for k in range(9)]), factor
