@@ -290,8 +290,9 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     others use their ``default_params``. ``max_chunks``: stop after running this many new
     chunks (a sweep split over sessions; with ``out``, continue later with ``resume``).
     ``workers``: chunks run at once on that many host threads after the first (which
-    compiles); results do not depend on it. On a CPU two workers on two cores ran the closed
-    loop ~1.4x faster than one (benchmarks/README.md); use chunks of 256 or more members.
+    compiles); results do not depend on it. On a 2-core CPU two workers ran 4096 members of
+    DL in chunks of 512 1.66x faster than one (benchmarks/README.md, "Chunks on two threads");
+    use chunks of 512 or more members.
     Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
     {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
     "diverged_step"}}, "timing": {...}}``; ``config`` is the validated one (controllers and
