@@ -173,47 +173,52 @@ def _packing(tree, dtype):
 
 
 class _FlatStep:
-    """``law.step`` compiled ahead of time (``jit(...).lower(...).compile()``) on flat arrays.
+    """``law.step`` compiled ahead of time (``jit(...).lower(...).compile()``) on two vectors.
 
     Called from Python once per cycle, the cost of a jitted step is mostly the call itself:
-    the flattening of the parameter and state pytrees (the parameters are chex dataclasses,
-    flattened in Python), one argument and one result buffer per leaf (the torque law has
-    29 leaves), and converting every output. Here the parameters are packed once into one
-    vector, the state travels packed as one vector (what ``step`` returns is what it takes
-    next), the measurement and reference go in as their four NumPy arrays, and goal and
-    torque limit come back as one (2, 4) array. The packing and unpacking are slices and
-    reshapes inside the compiled program, so the arithmetic and its results are those of
-    ``jax.jit(law.step)``. The executable is fixed: inputs of another dtype or shape raise
-    instead of recompiling inside the loop.
+    flattening the parameter and state pytrees (the parameters are chex dataclasses, flattened
+    in Python), and then one buffer per argument leaf and per result (the torque law has 29
+    leaves), each made from or turned into an array on every call. Here the parameters are
+    packed once into one vector that stays on the device; the state (packed), measurement and
+    reference travel as one host vector ``[state, position, velocity, ref_position,
+    ref_velocity]``, and the new state, goal and torque limit come back as one vector, of which
+    the state is what the next call takes. So a call makes one argument buffer and one result:
+    benchmarks/hardware_loop.md, item 1. The packing and unpacking are slices and reshapes
+    inside the compiled program, so the arithmetic and its results are those of
+    ``jax.jit(law.step)`` bit for bit (tests/hardware/test_loop.py). The executable is fixed:
+    inputs of another dtype (``casting="equiv"``) or shape raise instead of recompiling inside
+    the loop.
     """
 
     def __init__(self, law, params, dtype):
-        self._params = params
+        self._params, self._dtype = params, dtype
         state = law.init(params)
         self._pack_params, unpack_params = _packing(params, dtype)
         pack_state, unpack_state = _packing(state, dtype)
+        n_state = self._n_state = int(np.size(pack_state(state)))
 
-        def flat_step(params_vector, state_vector, position, velocity, ref_position,
-                      ref_velocity):
+        def flat_step(params_vector, io_vector):
+            signals = io_vector[n_state:].reshape(4, N_JOINTS)
             new_state, command = law.step(unpack_params(params_vector),
-                                          unpack_state(state_vector),
-                                          BenchMeasurement(position, velocity),
-                                          BenchReference(ref_position, ref_velocity))
-            return pack_state(new_state), jnp.stack([command.goal, command.torque_limit])
+                                          unpack_state(io_vector[:n_state]),
+                                          BenchMeasurement(signals[0], signals[1]),
+                                          BenchReference(signals[2], signals[3]))
+            return jnp.concatenate([pack_state(new_state), command.goal, command.torque_limit])
 
         self._packed_params = self._pack_params(params)
-        self.initial_state = pack_state(state)
-        zeros = np.zeros(N_JOINTS, dtype)
+        self.initial_state = np.asarray(pack_state(state), dtype)
         self._compiled = jax.jit(flat_step).lower(
-            self._packed_params, self.initial_state, zeros, zeros, zeros, zeros).compile()
+            self._packed_params, np.zeros(n_state + 4 * N_JOINTS, dtype)).compile()
 
     def __call__(self, params, state, measurement: BenchMeasurement,
                  reference: BenchReference):
         """One sample; ``params`` other than the compiled-with object are packed here."""
         packed = self._packed_params if params is self._params else self._pack_params(params)
-        state, command = self._compiled(packed, state, *measurement, *reference)
-        command = np.asarray(command)
-        return state, BenchCommand(command[0], command[1])
+        io_vector = np.concatenate((state, *measurement, *reference), dtype=self._dtype,
+                                   casting="equiv")
+        out = np.asarray(self._compiled(packed, io_vector))
+        n = self._n_state
+        return out[:n], BenchCommand(out[n:n + N_JOINTS], out[n + N_JOINTS:])
 
 
 def jitted_compensator(mode: str, rate_hz: float = 16.0, params=None,

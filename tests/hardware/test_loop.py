@@ -463,6 +463,22 @@ def test_compiled_step_equals_the_jitted_law_with_its_own_and_other_parameters(m
             np.testing.assert_array_equal(command.torque_limit, expected.torque_limit)
 
 
+def test_compiled_step_refuses_another_dtype_or_shape():
+    """The loop's step is compiled once: a float32 measurement into the float64 step, or a
+    measurement of three joints, raises instead of being cast or recompiled inside the loop."""
+    c = controller("nn")
+    zeros = np.zeros(4)
+    with pytest.raises(TypeError, match="float32"):
+        c.step(c.params, c.initial_state, BenchMeasurement(zeros.astype(np.float32), zeros),
+               BenchReference(zeros, zeros))
+    with pytest.raises(TypeError):
+        c.step(c.params, c.initial_state, BenchMeasurement(zeros[:3], zeros),
+               BenchReference(zeros, zeros))
+    state, command = c.step(c.params, c.initial_state, BenchMeasurement(zeros, zeros),
+                            BenchReference(zeros, zeros))
+    assert state.shape == c.initial_state.shape and command.goal.shape == (4,)
+
+
 # --- command line -------------------------------------------------------------------------------
 
 
