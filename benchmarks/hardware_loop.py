@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Timing of the Chapter 5 hardware loop (jaxuvms.hardware.loop) on this machine.
 
-    python benchmarks/hardware_loop.py [--quick] [--out FILE.json]
+    python benchmarks/hardware_loop.py [--quick] [--rounds R] [--rounds-only] [--out FILE.json]
 
 What it measures (see benchmarks/hardware_loop.md for the numbers and how to read them):
   1. The compiled compensator step called from Python exactly as the loop calls it (NumPy
@@ -15,7 +15,9 @@ What it measures (see benchmarks/hardware_loop.md for the numbers and how to rea
   1a. The headline p99: the four compiled steps and the NumPy yardstick in interleaved
      rounds (each round: a block of back-to-back calls of each, in turn), after 2 s of
      interleaved warm-up calls, so that the machine's changing background falls on all of
-     them alike; pooled median, p99, share of calls over 50 us, and each round's p99.
+     them alike; pooled median, p99, share of calls over 50 us, each round's p99 and how
+     many rounds kept it within 50 us. ``--rounds R`` (default 8) rounds of 1000 calls;
+     ``--rounds-only`` runs this item alone (to repeat the headline figure).
   2. Transactions per cycle on the virtual bus, counted from the bus's packet counter: this
      loop (4 READ + 1 SYNC_WRITE) against Appendix A's loop (per servo: READ position, READ
      speed, WRITE torque limit, WRITE goal, each waiting for its status at Status Return
@@ -205,7 +207,10 @@ def interleaved_rounds(per_round: int, rounds: int, warmup_s: float = 2.0) -> di
         us = np.asarray(us)
         out[label] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
                       "share_over_50us": float(np.mean(us > 50.0)),
-                      "round_p99_us": round_p99[label], "n": int(us.size)}
+                      "round_p99_us": round_p99[label],
+                      "rounds_with_p99_within_50us": int(np.sum(np.asarray(round_p99[label])
+                                                                <= 50.0)),
+                      "n": int(us.size)}
     return {"rounds": rounds, "per_round": per_round, "warmup_s": warmup_s, "results": out}
 
 
@@ -316,40 +321,53 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer samples (smoke test)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "hardware_loop.json"))
+    ap.add_argument("--rounds", type=int, default=8,
+                    help="interleaved rounds of item 1a (1000 calls of each per round)")
+    ap.add_argument("--rounds-only", action="store_true",
+                    help="item 1a only (the headline p99), e.g. to repeat it")
     args = ap.parse_args(argv)
+    if not 1 <= args.rounds <= 1000:
+        ap.error(f"argument --rounds: must be an integer in [1, 1000], got {args.rounds}")
     n_steps, duration, cycles = (500, 2.0, 5) if args.quick else (5000, 20.0, 20)
     result = {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "jax": jax.__version__, "cpus": os.cpu_count(),
                     "load_average_at_start": os.getloadavg()},
-        "command": "python benchmarks/hardware_loop.py" + (" --quick" if args.quick else ""),
+        "command": " ".join(["python benchmarks/hardware_loop.py"] + sys.argv[1:]
+                            if argv is None else argv),
         "dtype": "float64",
     }
 
-    print("1. jitted compensator step from Python (us)")
-    result["step"] = {}
-    result["yardstick_before"] = python_yardstick(n_steps)
-    for mode in MODES:
-        result["step"][mode] = step_timing(mode, n_steps)
-        s = result["step"][mode]
-        print(f"  {mode:7s} " + " | ".join(
-            f"{label}: median {s[label]['median_us']:6.1f} p99 {s[label]['p99_us']:6.1f}"
-            for label in ("back_to_back", "python_work_between", "float32_back_to_back",
-                          "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
-    result["yardstick_after"] = python_yardstick(n_steps)
+    if not args.rounds_only:
+        print("1. jitted compensator step from Python (us)")
+        result["step"] = {}
+        result["yardstick_before"] = python_yardstick(n_steps)
+        for mode in MODES:
+            result["step"][mode] = step_timing(mode, n_steps)
+            s = result["step"][mode]
+            print(f"  {mode:7s} " + " | ".join(
+                f"{label}: median {s[label]['median_us']:6.1f} p99 {s[label]['p99_us']:6.1f}"
+                for label in ("back_to_back", "python_work_between", "float32_back_to_back",
+                              "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
+        result["yardstick_after"] = python_yardstick(n_steps)
     print("1a. interleaved rounds (float64, back to back, 2 s warm-up)")
     result["step_rounds"] = interleaved_rounds(100 if args.quick else 1000,
-                                               3 if args.quick else 8)
+                                               3 if args.quick else args.rounds)
     for label, r in result["step_rounds"]["results"].items():
         print(f"  {label:15s} median {r['median_us']:6.1f} p99 {r['p99_us']:6.1f} us, "
               f"{100 * r['share_over_50us']:.2f}% over 50 us; round p99s "
-              + " ".join(f"{x:.0f}" for x in r["round_p99_us"]))
+              + " ".join(f"{x:.0f}" for x in r["round_p99_us"])
+              + f" ({r['rounds_with_p99_within_50us']} of {len(r['round_p99_us'])} <= 50)")
     for key in ("yardstick_before", "yardstick_after"):
-        y = result[key]
-        print(f"  {key}: NumPy function (no JAX) median {y['numpy_function']['median_us']:.1f} "
-              f"p99 {y['numpy_function']['p99_us']:.1f}; empty timing pair p99 "
-              f"{y['empty']['p99_us']:.2f}")
+        if key in result:
+            y = result[key]
+            print(f"  {key}: NumPy function (no JAX) median "
+                  f"{y['numpy_function']['median_us']:.1f} p99 "
+                  f"{y['numpy_function']['p99_us']:.1f}; empty timing pair p99 "
+                  f"{y['empty']['p99_us']:.2f}")
+    if args.rounds_only:
+        return _write(result, args.out)
 
     print("2-4. loops on the virtual bus (virtual-clock cycle times; host time per cycle)")
     result["virtual_bus"] = []
@@ -392,12 +410,16 @@ def main(argv=None) -> int:
     result["formula"] = ("T = N (10 us (8 + 6 + n) + 20 us + 2 us RDT + L) + 10 us B_sync + "
                          "T_host; N = 4, n = 6, B_sync = 20 (goal, L=2) or 36 (torque mode, "
                          "L=6)")
+    return _write(result, args.out)
+
+
+def _write(result: dict, path: str) -> int:
     result["machine"]["load_average_at_end"] = os.getloadavg()
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
         json.dump(result, f, indent=2)
         f.write("\n")
-    print(f"wrote {args.out}")
+    print(f"wrote {path}")
     return 0
 
 
