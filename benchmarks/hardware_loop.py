@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Timing of the Chapter 5 hardware loop (jaxuvms.hardware.loop) on this machine.
 
-    python benchmarks/hardware_loop.py [--quick] [--rounds R] [--rounds-only] [--out FILE.json]
+    python benchmarks/hardware_loop.py [--quick] [--rounds R] [--rounds-only] [--anatomy]
+                                       [--out FILE.json]
 
 What it measures (see benchmarks/hardware_loop.md for the numbers and how to read them):
   1. The compiled compensator step called from Python exactly as the loop calls it (NumPy
@@ -18,6 +19,10 @@ What it measures (see benchmarks/hardware_loop.md for the numbers and how to rea
      them alike; pooled median, p99, share of calls over 50 us, each round's p99 and how
      many rounds kept it within 50 us. ``--rounds R`` (default 8) rounds of 1000 calls;
      ``--rounds-only`` runs this item alone (to repeat the headline figure).
+  1b. Where one call's time goes (``--anatomy`` alone): the step, the compiled executable
+     alone on ready inputs, with ``np.asarray`` of its result, the ``np.concatenate`` of the
+     inputs, the compiled loop step's kernel count; and the step and the NumPy yardstick with
+     cold caches (8 MiB streamed through them before each call).
   2. Transactions per cycle on the virtual bus, counted from the bus's packet counter: this
      loop (4 READ + 1 SYNC_WRITE) against Appendix A's loop (per servo: READ position, READ
      speed, WRITE torque limit, WRITE goal, each waiting for its status at Status Return
@@ -94,7 +99,7 @@ def _compiled_profile(mode: str, params, dtype) -> dict:
     entry = compiled.as_text().split("ENTRY", 1)[1]
     return {"flops": float(cost.get("flops", 0.0)),
             "transcendentals": float(cost.get("transcendentals", 0.0)),
-            "kernels": len(re.findall(r" (?:fusion|dot|custom-call)\(", entry)),
+            "kernels": _kernels(compiled),
             "custom_calls": entry.count("custom-call(")}
 
 
@@ -165,6 +170,56 @@ def python_yardstick(n: int) -> dict:
             fn()
             times.append(time.perf_counter() - tic)
         out[label] = _stats(times[n // 10:])
+    return out
+
+
+def _kernels(compiled) -> int:
+    entry = compiled.as_text().split("ENTRY", 1)[1]
+    return len(re.findall(r" (?:fusion|dot|custom-call)\(", entry))
+
+
+def call_anatomy(n: int, cold_calls: int, evict_mib: int = 8) -> dict:
+    """Item 1b: where one call of the loop's step goes (median us of ``n`` back-to-back calls
+    of each part: the whole ``step``, the compiled executable alone on ready inputs, that plus
+    ``np.asarray`` of its result, the ``np.concatenate`` of the inputs; the kernels of the
+    compiled loop step), and the step and the NumPy yardstick with cold caches: each of
+    ``cold_calls`` calls made right after streaming ``evict_mib`` MiB through the caches (what
+    a neighbour or the loop's own bus code does to them)."""
+    zeros = np.zeros(4)
+    m, r = BenchMeasurement(zeros + 0.1, zeros), BenchReference(zeros, zeros)
+    big = np.ones(evict_mib * 2**20 // 8)
+    numpy_step = numpy_yardstick()
+
+    def median_us(fn, calls, evict=False):
+        times = []
+        for _ in range(calls):
+            if evict:
+                np.add(big, 1.0, out=big)
+            tic = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - tic)
+        return float(1e6 * np.median(times))
+
+    out = {"evict_mib": evict_mib, "cold_calls": cold_calls,
+           "numpy_yardstick_warm_us": median_us(numpy_step, n),
+           "numpy_yardstick_cold_us": median_us(numpy_step, cold_calls, evict=True)}
+    for mode in MODES:
+        c = jitted_compensator(mode, 16.0)
+        flat = c.step
+        io = np.concatenate((c.initial_state, *m, *r))
+        packed = flat._packed_params
+        whole = lambda c=c: c.step(c.params, c.initial_state, m, r)  # noqa: E731
+        for fn in (whole, lambda: flat._compiled(packed, io)):
+            median_us(fn, n // 10)  # warm-up
+        out[mode] = {
+            "loop_step_kernels": _kernels(flat._compiled),
+            "step_us": median_us(whole, n),
+            "compiled_call_us": median_us(lambda: flat._compiled(packed, io), n),
+            "compiled_call_and_asarray_us": median_us(
+                lambda: np.asarray(flat._compiled(packed, io)), n),
+            "concatenate_inputs_us": median_us(
+                lambda c=c: np.concatenate((c.initial_state, *m, *r)), n),
+            "step_cold_us": median_us(whole, cold_calls, evict=True)}
     return out
 
 
@@ -321,24 +376,31 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer samples (smoke test)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "hardware_loop.json"))
-    ap.add_argument("--rounds", type=int, default=8,
-                    help="interleaved rounds of item 1a (1000 calls of each per round)")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="interleaved rounds of item 1a (1000 calls of each per round; default "
+                         "8, 3 of 100 calls with --quick)")
     ap.add_argument("--rounds-only", action="store_true",
                     help="item 1a only (the headline p99), e.g. to repeat it")
+    ap.add_argument("--anatomy", action="store_true",
+                    help="item 1b only (where a call's time goes; calls with cold caches)")
     args = ap.parse_args(argv)
-    if not 1 <= args.rounds <= 1000:
-        ap.error(f"argument --rounds: must be an integer in [1, 1000], got {args.rounds}")
+    rounds = args.rounds if args.rounds is not None else 3 if args.quick else 8
+    if not 1 <= rounds <= 1000:
+        ap.error(f"argument --rounds: must be an integer in [1, 1000], got {rounds}")
     n_steps, duration, cycles = (500, 2.0, 5) if args.quick else (5000, 20.0, 20)
     result = {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "jax": jax.__version__, "cpus": os.cpu_count(),
                     "load_average_at_start": os.getloadavg()},
-        "command": " ".join(["python benchmarks/hardware_loop.py"] + sys.argv[1:]
-                            if argv is None else argv),
+        "command": " ".join(["python benchmarks/hardware_loop.py",
+                             *(sys.argv[1:] if argv is None else argv)]),
         "dtype": "float64",
     }
 
+    if args.anatomy:
+        anatomy(result, n_steps)
+        return _write(result, args.out)
     if not args.rounds_only:
         print("1. jitted compensator step from Python (us)")
         result["step"] = {}
@@ -352,8 +414,7 @@ def main(argv=None) -> int:
                               "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
         result["yardstick_after"] = python_yardstick(n_steps)
     print("1a. interleaved rounds (float64, back to back, 2 s warm-up)")
-    result["step_rounds"] = interleaved_rounds(100 if args.quick else 1000,
-                                               3 if args.quick else args.rounds)
+    result["step_rounds"] = interleaved_rounds(100 if args.quick else 1000, rounds)
     for label, r in result["step_rounds"]["results"].items():
         print(f"  {label:15s} median {r['median_us']:6.1f} p99 {r['p99_us']:6.1f} us, "
               f"{100 * r['share_over_50us']:.2f}% over 50 us; round p99s "
@@ -368,6 +429,7 @@ def main(argv=None) -> int:
                   f"{y['empty']['p99_us']:.2f}")
     if args.rounds_only:
         return _write(result, args.out)
+    anatomy(result, n_steps)
 
     print("2-4. loops on the virtual bus (virtual-clock cycle times; host time per cycle)")
     result["virtual_bus"] = []
@@ -411,6 +473,21 @@ def main(argv=None) -> int:
                          "T_host; N = 4, n = 6, B_sync = 20 (goal, L=2) or 36 (torque mode, "
                          "L=6)")
     return _write(result, args.out)
+
+
+def anatomy(result: dict, n_steps: int) -> None:
+    """Item 1b into ``result``, printed."""
+    print("1b. where a call goes (median us), and calls with cold caches")
+    result["call_anatomy"] = a = call_anatomy(4 * n_steps, max(50, n_steps // 12))
+    print(f"  NumPy yardstick: warm {a['numpy_yardstick_warm_us']:.1f}, cold "
+          f"{a['numpy_yardstick_cold_us']:.1f} ({a['evict_mib']} MiB streamed before each of "
+          f"{a['cold_calls']} calls)")
+    for mode in MODES:
+        x = a[mode]
+        print(f"  {mode:7s} {x['loop_step_kernels']:2d} kernels | step {x['step_us']:5.1f} | "
+              f"compiled call alone {x['compiled_call_us']:5.1f}, with np.asarray "
+              f"{x['compiled_call_and_asarray_us']:5.1f} | concatenate inputs "
+              f"{x['concatenate_inputs_us']:4.1f} | step with cold caches {x['step_cold_us']:6.1f}")
 
 
 def _write(result: dict, path: str) -> int:
