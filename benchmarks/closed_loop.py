@@ -331,7 +331,8 @@ def measure_mujoco(n_steps):
     mj_rollout.rollout(model, data, state, nstep=n_steps)
     rollout_us = 1e6 * (time.perf_counter() - start) / n_steps
     batched = {}
-    rollout = _mujoco_batched(1024, max(20, n_steps // 20))
+    batch, nstep = 1024, max(20, n_steps // 20)
+    rollout = _mujoco_batched(batch, nstep)
     for threads in (1, 2):
         run = rollout(threads)
         run()  # warm-up
@@ -340,7 +341,7 @@ def measure_mujoco(n_steps):
             start = time.perf_counter()
             run()
             best = min(best, time.perf_counter() - start)
-        batched[f"{threads}_thread"] = 1e6 * best / (1024 * max(20, n_steps // 20))
+        batched[f"{threads}_thread"] = 1e6 * best / (batch * nstep)
     return {"mj_step_python_loop_us": loop_us, "rollout_c_loop_us": rollout_us,
             "rollout_batched_1024_us": batched,
             "model": "rigid-only UVMS MJCF (jaxuvms.interop.mujoco), RK4, 1 ms",
