@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from jaxuvms.argtypes import UsageError
+
 
 def _positive_float(text):
     value = float(text)
@@ -156,5 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:  # a bad value found after parsing: a usage error, status 2
+        print(f"jaxuvms {args.command}: error: {exc}", file=sys.stderr)
+        return 2
