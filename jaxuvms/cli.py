@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from jaxuvms import compile_cache
 from jaxuvms.argtypes import UsageError
 
 
@@ -110,6 +111,9 @@ def cmd_reproduce(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxuvms", description=__doc__)
+    parser.add_argument("--compile-cache", metavar="DIR|off", default=None,
+                        help="folder of JAX's persistent compilation cache, or 'off' (default: "
+                             "$JAXUVMS_COMPILE_CACHE, else ~/.cache/jaxuvms/xla)")
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="Chapter 3 joint task for BS, NN and DL, Chapter 4 "
                          "triangle and force tasks, with report")
@@ -160,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    compile_cache.enable(compile_cache.resolve(args.compile_cache))
     try:
         return args.func(args)
     except UsageError as exc:  # a bad value found after parsing: a usage error, status 2

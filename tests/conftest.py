@@ -1,10 +1,18 @@
-"""Tests run in float64 (precision is asserted); float32 is exercised explicitly."""
+"""Tests run in float64 (precision is asserted); float32 is exercised explicitly.
+
+The CLI's persistent compilation cache is off for the suite (commands run in-process and in
+subprocesses here; a cache would make a test's compile path depend on earlier runs):
+tests/test_compile_cache.py switches it on where it is tested.
+"""
+
+import os
 
 import jax
 import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+os.environ.setdefault("JAXUVMS_COMPILE_CACHE", "off")
 
 
 @pytest.fixture
