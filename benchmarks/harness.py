@@ -117,7 +117,8 @@ def peak_flops(flags, mhz: float | None, cores: int) -> dict:
     }
 
 
-def _version(name):
+def package_version(name: str) -> str | None:
+    """The installed version of distribution ``name``, or None."""
     try:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
@@ -156,9 +157,9 @@ def machine(cpuinfo_path="/proc/cpuinfo", sys_cpu="/sys/devices/system/cpu/cpu0"
         "load_average": list(os.getloadavg()),
         "platform": platform.platform(),
         "python": platform.python_version(),
-        "numpy": _version("numpy"),
-        "jax": _version("jax"),
-        "jaxlib": _version("jaxlib"),
+        "numpy": package_version("numpy"),
+        "jax": package_version("jax"),
+        "jaxlib": package_version("jaxlib"),
         "xla_backend": None,
         "xla_flags": os.environ.get("XLA_FLAGS"),
     }

@@ -22,7 +22,9 @@ What it does, in one process (see benchmarks/README.md for the results and how t
      threads), and the NumPy single-member full model.
   5. Profile of one dynamics evaluation: the scalar CRBA + RNEA path that ``step`` uses
      against the Jacobian reference path, and their pieces (9x9 solves, Jacobians).
-Every timed record carries the load average at the time: the machine is shared.
+Every timed record carries the load average at the time: the machine is shared. The JSON
+starts with the command as run and the machine (CPU model, SIMD flags, cores, load; the peak
+FLOP/s estimate the fractions of peak use: ``harness.machine``).
 Results go to ``--out`` (default benchmarks/results/step_throughput.json), rewritten after
 every measurement, so an interrupted run keeps what it measured.
 """
@@ -30,31 +32,23 @@ every measurement, so an interrupted run keeps what it measured.
 from __future__ import annotations
 
 import argparse
-import datetime
 import faulthandler
-import json
 import os
-import platform
 import re
 import sys
 import threading
 import time
 
+import harness
+import jax
 import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-for path in (ROOT, HERE):
-    if path not in sys.path:
-        sys.path.insert(0, path)
-
-import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # the benchmark needs both precisions
 import jax.numpy as jnp  # noqa: E402
 
 from jaxuvms.dynamics import (  # noqa: E402
     State,
+    body_jacobians,
     forward_dynamics,
     mass_matrix_and_bias,
     rigid_body_only,
@@ -63,12 +57,14 @@ from jaxuvms.dynamics import (  # noqa: E402
     step,
     updated,
 )
-from jaxuvms.dynamics import dynamics as _dyn  # noqa: E402
-from jaxuvms.dynamics import recursive as _recursive  # noqa: E402
 from jaxuvms.dynamics.kinematics import coordinate_rates  # noqa: E402
+from jaxuvms.dynamics.recursive import (  # noqa: E402
+    mass_matrix_and_bias as recursive_mass_and_bias,
+)
 from jaxuvms.dynamics.spatial import cholesky_solve  # noqa: E402
 from numpy_step import NumpyUVMS  # noqa: E402
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 DT = 1e-3
 CURRENT = (0.2, 0.0, 0.0)
 METHODS = ("rk4", "semi_implicit_euler")
@@ -76,98 +72,11 @@ DTYPES = {"float64": np.float64, "float32": np.float32}
 HANG_TIMEOUT_S = 300  # one measurement longer than this is a hang: dump stacks and exit
 
 
-# --------------------------------------------------------------------------------------
-# bookkeeping
-# --------------------------------------------------------------------------------------
-class Results:
-    """Dict of result lists, written to JSON after every addition (atomic replace)."""
-
-    def __init__(self, path, meta):
-        self.path = path
-        self.data = {"meta": meta, "check": {}, "jaxuvms": [], "layouts": [], "flops": [],
-                     "baselines": [], "profile": [], "summary": {}}
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        self.save()
-
-    def add(self, section, record):
-        if isinstance(self.data[section], list):
-            self.data[section].append(record)
-        else:
-            self.data[section].update(record)
-        self.save()
-
-    def save(self):
-        self.data["meta"]["last_write"] = _now()
-        self.data["meta"]["loadavg_last"] = list(os.getloadavg())
-        tmp = self.path + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(self.data, fh, indent=1, default=_json_default)
-        os.replace(tmp, self.path)
-
-
-def _json_default(obj):
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
-
-
-def _now():
-    return datetime.datetime.now().isoformat(timespec="seconds")
-
-
-def cpu_info():
-    """Model name, nominal clock (MHz) and flags from /proc/cpuinfo; peak FLOP/s estimate."""
-    info = {"model": platform.processor(), "mhz": None, "flags": []}
-    try:
-        with open("/proc/cpuinfo") as fh:
-            text = fh.read()
-        info["model"] = re.search(r"model name\s*:\s*(.*)", text).group(1).strip()
-        info["mhz"] = float(re.search(r"cpu MHz\s*:\s*([\d.]+)", text).group(1))
-        info["flags"] = re.search(r"flags\s*:\s*(.*)", text).group(1).split()
-    except (OSError, AttributeError):
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    flags = set(info["flags"])
-    lanes64 = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
-    fma_units = 2  # assumption: two 512-bit FMA ports per core (Xeon Scalable, Sapphire Rapids)
-    flop_per_cycle64 = lanes64 * 2 * fma_units if "fma" in flags else lanes64 * fma_units
-    ghz = (info["mhz"] or 2000.0) / 1000.0
-    info.update(
-        cores=cores,
-        fma_units_assumed=fma_units,
-        flop_per_cycle_float64=flop_per_cycle64,
-        flop_per_cycle_float32=2 * flop_per_cycle64,
-        peak_gflops_float64=cores * ghz * flop_per_cycle64,
-        peak_gflops_float32=cores * ghz * 2 * flop_per_cycle64,
-        peak_assumption=(f"{cores} cores x {ghz:.2f} GHz (nominal, /proc/cpuinfo) x "
-                         f"{flop_per_cycle64} float64 FLOP/cycle ({fma_units} FMA units x "
-                         f"{lanes64} lanes x 2); float32 twice that; no turbo"),
-    )
-    info["flags"] = sorted(f for f in flags if f.startswith(("avx", "fma", "amx")))
-    return info
-
-
 def timed(fn, min_time, max_rep, min_rep=2):
-    """Best/median wall time of ``fn()`` after one warm-up call; also CPU time / wall time."""
-    faulthandler.dump_traceback_later(HANG_TIMEOUT_S, exit=True)
-    try:
-        fn()
-        walls, utils = [], []
-        while True:
-            c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            wall = time.perf_counter() - t0
-            walls.append(wall)
-            utils.append((time.process_time() - c0) / wall)
-            if len(walls) >= max_rep or (len(walls) >= min_rep and sum(walls) >= min_time):
-                break
-    finally:
-        faulthandler.cancel_dump_traceback_later()
-    best = int(np.argmin(walls))
-    return {"best_s": walls[best], "median_s": float(np.median(walls)), "repeats": len(walls),
-            "cpu_per_wall": utils[best]}
+    """``harness.timed`` as every measurement here uses it: one warm-up call, at least
+    ``min_rep`` timed calls until ``min_time`` s or ``max_rep`` calls, the hang guard on."""
+    return harness.timed(fn, max_rep=max_rep, min_rep=min_rep, min_time=min_time, warmup=1,
+                         hang_timeout_s=HANG_TIMEOUT_S)
 
 
 def host_states(batch, dtype, seed=0):
@@ -633,10 +542,10 @@ def profile(res, quick):
         "mass_matrix_and_bias, Jacobian path (public)": (
             jax.vmap(mass_matrix_and_bias, (None, 0, 0)), (params, zeta, xi)),
         "mass_matrix_and_bias, recursive path": (
-            jax.vmap(_recursive.mass_matrix_and_bias, (None, 0, 0)), (params, zeta, xi)),
+            jax.vmap(recursive_mass_and_bias, (None, 0, 0)), (params, zeta, xi)),
         "body_jacobians + jvp (J, Jdot)": (
-            jax.vmap(lambda p, z, x: _dyn._jacobians_and_rates(p, z[6:9], x[6:9]),
-                     (None, 0, 0)), (params, zeta, xi)),
+            jax.vmap(lambda p, z, x: jax.jvp(lambda q: body_jacobians(p, q), (z[6:9],),
+                                             (x[6:9],)), (None, 0, 0)), (params, zeta, xi)),
         "9x9 solve: unrolled Cholesky (spatial.cholesky_solve)": (
             jax.vmap(cholesky_solve), (mass, rhs)),
         "9x9 solve: LAPACK cho_factor + cho_solve": (jax.vmap(_cho_solve), (mass, rhs)),
@@ -719,20 +628,15 @@ def main(argv=None):
     args = ap.parse_args(argv)
     faulthandler.enable()
 
-    cpu = cpu_info()
-    meta = {
-        "started": _now(), "command": " ".join([os.path.basename(sys.executable)] + sys.argv),
-        "quick": args.quick, "python": sys.version.split()[0], "jax": jax.__version__,
-        "jaxlib": getattr(jax.lib, "__version__", None) or _pkg_version("jaxlib"),
-        "numpy": np.__version__, "pinocchio": _pkg_version("pin"),
-        "mujoco": _pkg_version("mujoco"), "cpu": cpu, "xla_flags": os.environ.get("XLA_FLAGS"),
-        "loadavg_start": list(os.getloadavg()), "dt": DT, "current": CURRENT,
-        "git_head": _git_head(),
-    }
-    res = Results(args.out, meta)
-    print(f"[meta] {cpu['model']}, {cpu['cores']} cores, {cpu['mhz']} MHz; peak "
+    meta = {"quick": args.quick, "dt": DT, "current": CURRENT,
+            "pinocchio": harness.package_version("pin"),
+            "mujoco": harness.package_version("mujoco")}
+    res = harness.Results(args.out, __file__, argv, meta=meta, check={}, jaxuvms=[], layouts=[],
+                          flops=[], baselines=[], profile=[], summary={})
+    cpu = res["machine"]
+    print(f"[meta] {harness.describe(cpu)}; {cpu['mhz']} MHz; peak "
           f"{cpu['peak_gflops_float64']:.1f} GFLOP/s float64 ({cpu['peak_assumption']}); "
-          f"jax {jax.__version__}; load average {os.getloadavg()}", flush=True)
+          f"jax {jax.__version__}", flush=True)
     t_start = time.perf_counter()
 
     check_numpy_model(res)
@@ -774,25 +678,6 @@ def main(argv=None):
     res.data["meta"]["loadavg_end"] = list(os.getloadavg())
     res.save()
     print(f"[done] {res.data['meta']['total_s']:.0f} s; results in {args.out}")
-
-
-def _pkg_version(name):
-    try:
-        from importlib.metadata import version
-
-        return version(name)
-    except Exception:  # noqa: BLE001 - informational only
-        return None
-
-
-def _git_head():
-    try:
-        import subprocess
-
-        return subprocess.run(["git", "-C", ROOT, "rev-parse", "HEAD"], capture_output=True,
-                              text=True, timeout=10).stdout.strip() or None
-    except Exception:  # noqa: BLE001 - informational only
-        return None
 
 
 if __name__ == "__main__":
