@@ -24,13 +24,24 @@ one XLA call leaves the cores partly idle between its small kernels, that is the
 them (results identical, tested).
 
 Chunk files. With an output folder, each finished chunk is written to
-``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) beside
-``manifest.json`` (task and its scenario text, nominal model, spec, seed, members, horizon, dt,
-dtype, chunk, controllers, SHA-256 of each controller's gains). ``resume=True`` loads the
-chunks already there and runs the rest, so an interrupted sweep ends with the same numbers as an
-uninterrupted one; a folder whose manifest differs (another task included) is refused with a
-``ValueError`` naming the differing entries, and a folder that holds a sweep is never
-overwritten without ``resume``.
+``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) with the
+SHA-256 of its arrays inside it (``sha256``), beside ``manifest.json`` (task and its scenario
+text, nominal model, spec, seed, members, horizon, dt, dtype, chunk, controllers, SHA-256 of
+each controller's gains). The checksum lives in the chunk's own file, not in the manifest, so
+workers on threads or on several processes sharing the folder never rewrite one file in turn
+(no lost update, no lock), and a chunk and its checksum appear together with one rename.
+Everything that can fail before a chunk runs is checked first (the config, the gains, the
+folder, and every draw of the spec: ``uncertainty.check_draws``), and the manifest is written
+just before the first chunk is saved: a run that fails earlier leaves the folder as it was.
+``resume=True`` loads the chunks already there and runs the rest, so an interrupted sweep ends
+with the same numbers (bit for bit) as an uninterrupted one. A chunk file that cannot be read
+(truncated, empty), holds other members, or whose checksum does not match its contents is named
+in a ``ChunkWarning`` and recomputed; one without a checksum (written before they existed, its
+bytes verified by the zip's CRC-32) is used and rewritten with one. A folder whose manifest
+differs (another task included) is refused with a ``ValueError`` naming the differing entries,
+and a folder that holds a sweep is never overwritten without ``resume``. A folder that holds
+no chunk holds no results: it takes any sweep, with or without ``resume``, whose manifest
+replaces the old one when its first chunk is saved.
 
 Several hosts (``jax.distributed``). Members are independent, so no collective is needed
 until the report: start the same command on every host with a shared output folder, after
@@ -58,7 +69,10 @@ import json
 import math
 import os
 import sys
+import threading
 import time
+import warnings
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,7 +86,13 @@ from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT
 from jaxuvms.scenarios import TASKS, get_task
-from jaxuvms.uncertainty import MAX_INDEX, UncertaintySpec, default_spec, sample_ensemble
+from jaxuvms.uncertainty import (
+    MAX_INDEX,
+    UncertaintySpec,
+    check_draws,
+    default_spec,
+    sample_ensemble,
+)
 
 FORMAT = "jaxuvms-sweep/1"
 MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step")
@@ -204,48 +224,123 @@ def _manifest_differences(old: dict, new: dict, prefix="") -> list[str]:
     return diffs
 
 
-def _prepare_folder(out: Path, doc: dict, resume: bool):
-    path = out / "manifest.json"
-    if path.exists():
-        if not resume:
-            raise ValueError(f"out: {out} already holds a sweep (manifest.json); pass resume "
-                             "(--resume) to continue it, or choose another folder")
-        old = json.loads(path.read_text())
-        diffs = _manifest_differences(old.get("identity", {}), _normalised(doc))
-        if diffs:
-            raise ValueError(f"resume: {out} holds a different sweep; differing entries: "
-                             + "; ".join(diffs))
-        return
-    out.mkdir(parents=True, exist_ok=True)
-    info = {"jax": jax.__version__, "backend": jax.default_backend(),
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    _atomic_write_text(path, json.dumps({"identity": doc, "info": info}, indent=2) + "\n")
+class ChunkWarning(UserWarning):
+    """A saved chunk file that cannot be used as it is: named, then recomputed or checksummed."""
+
+
+CHUNK_FIELDS = ("indices", "unit") + MEMBER_FIELDS
+_UNREADABLE = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile)
+
+
+def chunk_digest(arrays: dict) -> str:
+    """SHA-256 of a chunk's arrays (name, dtype, shape and bytes of each, in name order)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(f"{value.dtype.str}{value.shape}".encode())
+        h.update(value.tobytes())
+    return h.hexdigest()
+
+
+class _RunFolder:
+    """A sweep's output folder: manifest.json and ``chunks/<controller>/chunk_<c>.npz``.
+
+    The manifest is written just before the first chunk this run saves, so a run that fails
+    earlier (bad draws, a failing compile, Ctrl-C) leaves the folder as it was. A folder whose
+    manifest has no chunk beside it holds no results: any sweep may take it (resume or not),
+    its manifest replaced when the new sweep saves its first chunk. A folder with chunks is
+    continued only with ``resume`` and an identical manifest.
+    """
+
+    def __init__(self, out: Path, doc: dict, resume: bool):
+        self.out, self.doc = out, doc
+        self.path = out / "manifest.json"
+        has_chunks = any((out / "chunks").glob("*/chunk_*.npz"))
+        old = None
+        if self.path.exists():
+            try:
+                old = json.loads(self.path.read_text())
+            except (ValueError, UnicodeDecodeError) as exc:
+                if has_chunks:
+                    raise ValueError(f"out: {self.path}: not valid JSON ({exc}); the chunks "
+                                     "beside it cannot be identified: choose another "
+                                     "folder") from None
+        if has_chunks:
+            if old is None:
+                raise ValueError(f"out: {out} holds chunk files but no manifest.json, so "
+                                 "what they are cannot be told: choose another folder")
+            if not resume:
+                raise ValueError(f"out: {out} already holds a sweep (manifest.json); pass "
+                                 "resume (--resume) to continue it, or choose another folder")
+            diffs = _manifest_differences(old.get("identity", {}), _normalised(doc))
+            if diffs:
+                raise ValueError(f"resume: {out} holds a different sweep; differing entries: "
+                                 + "; ".join(diffs))
+        self._written = has_chunks  # a folder with chunks keeps its (identical) manifest
+        self._lock = threading.Lock()
+
+    def chunk_path(self, controller: str, c: int) -> Path:
+        return self.out / "chunks" / controller / f"chunk_{c:06d}.npz"
+
+    def save(self, controller: str, c: int, arrays: dict):
+        """Write the manifest (before this run's first chunk), then the chunk with its
+        SHA-256 inside (``sha256``): temporary file, then rename, so a chunk file is whole
+        or absent and its checksum travels with it."""
+        with self._lock:
+            if not self._written:
+                self.out.mkdir(parents=True, exist_ok=True)
+                info = {"jax": jax.__version__, "backend": jax.default_backend(),
+                        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+                _atomic_write_text(self.path, json.dumps({"identity": self.doc, "info": info},
+                                                         indent=2) + "\n")
+                self._written = True
+        path = self.chunk_path(controller, c)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
+        np.savez(tmp, sha256=np.array(chunk_digest(arrays)), **arrays)
+        os.replace(tmp, path)
+
+    def load(self, controller: str, c: int, indices: np.ndarray):
+        """``(arrays, bad)``: the chunk's arrays, or None when it is absent (``bad`` False) or
+        unusable (``bad`` True, after a ``ChunkWarning`` naming the file and why: unreadable,
+        not this chunk's members, or its checksum does not match). A chunk without a checksum
+        (written before they existed) is used, the zip's CRC-32 having verified its bytes, and
+        rewritten with one."""
+        path = self.chunk_path(controller, c)
+        if not path.exists():
+            return None, False
+        try:
+            with np.load(path) as z:
+                arrays = {k: z[k] for k in z.files}
+        except _UNREADABLE as exc:
+            return self._bad(path, f"unreadable ({type(exc).__name__}: {exc})")
+        stored = arrays.pop("sha256", None)
+        if set(arrays) != set(CHUNK_FIELDS):
+            return self._bad(path, f"holds {sorted(arrays)}, expected {sorted(CHUNK_FIELDS)}")
+        if stored is not None and str(stored) != chunk_digest(arrays):
+            return self._bad(path, "its SHA-256 checksum does not match its contents")
+        if not np.array_equal(arrays["indices"], indices) or any(
+                arrays[k].shape[:1] != indices.shape for k in CHUNK_FIELDS):
+            return self._bad(path, f"holds members {arrays['indices']!r}, expected "
+                                   f"{indices[0]}..{indices[-1]}")
+        if stored is None:
+            warnings.warn(f"{path}: no checksum (written before chunks carried one); used as "
+                          "it is (its zip CRC-32 checks out) and rewritten with its SHA-256",
+                          ChunkWarning, stacklevel=3)
+            self.save(controller, c, arrays)
+        return arrays, False
+
+    @staticmethod
+    def _bad(path: Path, why: str):
+        warnings.warn(f"{path}: {why}; to be recomputed", ChunkWarning, stacklevel=4)
+        return None, True
 
 
 def _atomic_write_text(path: Path, text: str):
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
-
-
-def _chunk_path(out: Path, controller: str, c: int) -> Path:
-    return out / "chunks" / controller / f"chunk_{c:06d}.npz"
-
-
-def _save_chunk(path: Path, arrays: dict):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def _load_chunk(path: Path, indices: np.ndarray) -> dict:
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files}
-    if not np.array_equal(arrays.get("indices"), indices):
-        raise ValueError(f"resume: {path} holds members {arrays.get('indices')!r}, expected "
-                         f"{indices[0]}..{indices[-1]}; the folder is inconsistent")
-    return arrays
 
 
 @functools.lru_cache(maxsize=None)
@@ -318,12 +413,11 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         raise ValueError("process_index and process_count: give both or neither")
     if process_count > 1 and out is None:
         raise ValueError("out: a sweep split over processes needs a shared output folder")
+    check_draws(spec)  # every draw the spec can make gives a valid plant: fail here, not later
     dtype = jnp.dtype(config.dtype)
     params = _controller_params(config, gains)
     doc = manifest(config, spec, params)
-    out = None if out is None else Path(out)
-    if out is not None:
-        _prepare_folder(out, doc, resume)
+    folder = None if out is None else _RunFolder(Path(out), doc, resume)
 
     devices = list(jax.local_devices() if devices is None else devices)
     mesh = jax.sharding.Mesh(np.array(devices), ("members",))
@@ -339,6 +433,30 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     chunks = [all_indices[c * config.chunk:(c + 1) * config.chunk]
               for c in range(config.n_chunks)]
     mine = assigned_chunks(config.n_chunks, process_index, process_count)
+    compiled = {}  # controller -> (jitted chunk function, its replicated gains)
+
+    def run_chunk(name, c):
+        t0 = time.perf_counter()
+        if name not in compiled:  # first built by a controller's first chunk, run alone
+            compiled[name] = (_chunk_function(task, ALL_CONTROLLERS[name], config.n_steps,
+                                              config.method),
+                              jax.device_put(params[name], replicated))
+        fn, cparams = compiled[name]
+        ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0)
+        plant = jax.device_put(_pad(ens.plant, padded), batched)
+        state0 = jax.device_put(_pad(ens.state0, padded), batched)
+        metrics, diverged, diverged_step = jax.device_get(
+            fn(cparams, nominal, plant, state0, dt, max_abs))
+        n = len(chunks[c])
+        arrays = {"indices": chunks[c], "unit": ens.unit,
+                  "ise": metrics.ise[:n], "iae": metrics.iae[:n],
+                  "max_abs_error": metrics.max_abs_error[:n],
+                  "rms_effort": metrics.rms_effort[:n],
+                  "diverged": diverged[:n], "diverged_step": diverged_step[:n]}
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        if folder is not None:
+            folder.save(name, c, arrays)
+        return c, arrays, time.perf_counter() - t0
 
     results = {name: {} for name in config.controllers}
     timing = {"devices": len(devices), "padded_chunk": padded, "workers": workers,
@@ -346,42 +464,22 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     budget = math.inf if max_chunks is None else max_chunks
     stopped = False
     for name in config.controllers:
-        controller = ALL_CONTROLLERS[name]
-        fn = _chunk_function(task, controller, config.n_steps, config.method)
-        cparams = jax.device_put(params[name], replicated)
         pending = []
         for c in mine:
-            path = None if out is None else _chunk_path(out, name, c)
-            if path is not None and path.exists():
-                results[name][c] = _load_chunk(path, chunks[c])
+            arrays = None if folder is None else folder.load(name, c, chunks[c])[0]
+            if arrays is None:
+                pending.append(c)  # absent, or unusable (named in a ChunkWarning)
             else:
-                pending.append(c)
+                results[name][c] = arrays
         now = pending if math.isinf(budget) else pending[:int(budget)]
         stopped = len(now) < len(pending)
-
-        def run_chunk(c, fn=fn, cparams=cparams, name=name):
-            t0 = time.perf_counter()
-            ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0)
-            plant = jax.device_put(_pad(ens.plant, padded), batched)
-            state0 = jax.device_put(_pad(ens.state0, padded), batched)
-            metrics, diverged, diverged_step = jax.device_get(
-                fn(cparams, nominal, plant, state0, dt, max_abs))
-            n = len(chunks[c])
-            arrays = {"indices": chunks[c], "unit": ens.unit,
-                      "ise": metrics.ise[:n], "iae": metrics.iae[:n],
-                      "max_abs_error": metrics.max_abs_error[:n],
-                      "rms_effort": metrics.rms_effort[:n],
-                      "diverged": diverged[:n], "diverged_step": diverged_step[:n]}
-            arrays = {k: np.asarray(v) for k, v in arrays.items()}
-            if out is not None:
-                _save_chunk(_chunk_path(out, name, c), arrays)
-            return c, arrays, time.perf_counter() - t0
 
         ran, first_seconds, run_seconds = 0, None, 0.0
         # the first chunk alone (it compiles), then the others on ``workers`` threads at once
         for group, threads in ((now[:1], 1), (now[1:], workers)):
             t0 = time.perf_counter()
-            for c, arrays, seconds in _run_chunks(run_chunk, group, threads):
+            for c, arrays, seconds in _run_chunks(functools.partial(run_chunk, name), group,
+                                                  threads):
                 results[name][c] = arrays
                 ran += 1
                 if progress:
@@ -402,16 +500,20 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         if stopped:
             break
 
-    if multihost and out is not None:
+    if multihost and folder is not None:
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices("jaxuvms sweep chunks written")
         if process_index == 0:  # read every chunk the other processes wrote
             for name in config.controllers:
                 for c in range(config.n_chunks):
-                    path = _chunk_path(out, name, c)
-                    if c not in results[name] and path.exists():
-                        results[name][c] = _load_chunk(path, chunks[c])
+                    if c in results[name]:
+                        continue
+                    arrays, bad = folder.load(name, c, chunks[c])
+                    if bad:  # named in a ChunkWarning: recomputed here
+                        arrays = run_chunk(name, c)[1]
+                    if arrays is not None:
+                        results[name][c] = arrays
     complete = all(len(results[name]) == config.n_chunks for name in config.controllers)
     members = {}
     for name, by_chunk in results.items():

@@ -76,6 +76,18 @@ def _target_length(target: str) -> int | None:
     return shape[0] if shape else None
 
 
+class SpecError(ValueError):
+    """A bad entry of an uncertainty spec: ``field`` names it, ``why`` states what is allowed.
+
+    Raised by ``Factor`` as ``factor '<name>': <field>: <why>``; ``UncertaintySpec.from_dict``
+    (and so ``from_toml``) reports it with the entry's path, ``factors[<i>].<field>: <why>``.
+    """
+
+    def __init__(self, field: str, why: str, where: str = ""):
+        self.field, self.why = field, why
+        super().__init__(f"{where}{field}: {why}")
+
+
 @dataclass(frozen=True)
 class Factor:
     """One uncertain scalar and the parameters it applies to (see the module docstring)."""
@@ -91,63 +103,67 @@ class Factor:
     index: tuple | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "low", float(self.low))
-        object.__setattr__(self, "high", float(self.high))
-        object.__setattr__(self, "mean", float(self.mean))
-        object.__setattr__(self, "std", float(self.std))
-        where = f"factor {self.name!r}"
+        def bad(field, why):
+            raise SpecError(field, why, where=f"factor {self.name!r}: ")
+
         if not isinstance(self.name, str) or not self.name.strip():
-            raise ValueError(f"name: must be a non-empty string, got {self.name!r}")
-        if self.target not in TARGETS:
-            raise ValueError(f"{where}: target must be one of {TARGETS}, got {self.target!r}")
-        if self.distribution not in DISTRIBUTIONS:
-            raise ValueError(f"{where}: distribution must be one of {DISTRIBUTIONS}, "
-                             f"got {self.distribution!r}")
-        if self.mode not in MODES:
-            raise ValueError(f"{where}: mode must be one of {MODES}, got {self.mode!r}")
+            raise SpecError("name", f"must be a non-empty string, got {self.name!r}")
+        for field in ("low", "high", "mean", "std"):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                                 np.floating)):
+                bad(field, f"must be a number, got {value!r}")
+            if math.isnan(value):
+                bad(field, "must be a number, got nan")
+            object.__setattr__(self, field, float(value))
+        for field, allowed in (("target", TARGETS), ("distribution", DISTRIBUTIONS),
+                               ("mode", MODES)):
+            if not isinstance(getattr(self, field), str) or getattr(self, field) not in allowed:
+                bad(field, f"must be one of {allowed}, got {getattr(self, field)!r}")
         length = _target_length(self.target)
         if self.index is not None:
-            idx = (self.index,) if isinstance(self.index, (int, np.integer)) else self.index
-            try:
-                idx = tuple(int(i) for i in idx)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}: index must be an int or a list of ints, "
-                                 f"got {self.index!r}") from None
             if length is None:
-                raise ValueError(f"{where}: index must be None for the scalar target "
-                                 f"{self.target!r}, got {self.index!r}")
-            if not idx or len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) >= length:
-                raise ValueError(f"{where}: index must be distinct integers in [0, {length - 1}]"
-                                 f" for target {self.target!r}, got {self.index!r}")
+                bad("index", f"must be absent (None) for the scalar target {self.target!r}, "
+                             f"got {self.index!r}")
+            allowed = (f"an integer or a list of distinct integers in [0, {length - 1}] "
+                       f"(entries of {self.target!r})")
+            idx = tuple(self.index) if isinstance(self.index, (tuple, list, np.ndarray)) \
+                else (self.index,)
+            if not idx or any(isinstance(i, bool) or not isinstance(i, (int, np.integer))
+                              for i in idx):
+                bad("index", f"must be {allowed}, got {self.index!r}")
+            idx = tuple(int(i) for i in idx)
+            if len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) >= length:
+                bad("index", f"must be {allowed}, got {self.index!r}")
             object.__setattr__(self, "index", idx)
-        for name in ("low", "high", "mean", "std"):
-            if math.isnan(getattr(self, name)):
-                raise ValueError(f"{where}: {name} must not be NaN")
         if self.distribution == "uniform":
-            if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
-                raise ValueError(f"{where}: a uniform factor needs finite low < high, got "
-                                 f"low={self.low}, high={self.high}")
-        else:
-            if not (math.isfinite(self.mean) and math.isfinite(self.std) and self.std > 0):
-                raise ValueError(f"{where}: std must be finite and > 0 and mean finite for a "
-                                 f"{self.distribution} factor, got mean={self.mean}, "
-                                 f"std={self.std}")
+            for field in ("low", "high"):
+                if not math.isfinite(getattr(self, field)):
+                    bad(field, f"must be finite for a uniform factor, got {getattr(self, field)}")
             if not self.low < self.high:
-                raise ValueError(f"{where}: truncation bounds need low < high, got "
-                                 f"low={self.low}, high={self.high}")
+                bad("high", f"must be > low = {self.low} (uniform on [low, high]), "
+                            f"got {self.high}")
+        else:
+            if not math.isfinite(self.mean):
+                bad("mean", f"must be finite for a {self.distribution} factor, got {self.mean}")
+            if not (math.isfinite(self.std) and self.std > 0):
+                bad("std", f"must be finite and > 0 for a {self.distribution} factor, "
+                           f"got {self.std}")
+            if not self.low < self.high:
+                bad("high", f"must be > low = {self.low} (the truncation bounds), "
+                            f"got {self.high}")
             if self.distribution == "lognormal" and self.high <= 0:
-                raise ValueError(f"{where}: a lognormal factor is > 0, so high must be > 0, "
-                                 f"got {self.high}")
+                bad("high", f"must be > 0 (a lognormal factor is > 0), got {self.high}")
         if self.target in ("zeta0", "xi0", "current_direction") and self.mode != "absolute":
-            raise ValueError(f"{where}: target {self.target!r} takes mode 'absolute' (an offset "
-                             f"from a base that may be zero), got {self.mode!r}")
+            bad("mode", f"must be 'absolute' for target {self.target!r} (an offset from a base "
+                        f"that may be zero), got {self.mode!r}")
         if (self.mode == "relative" and self.target not in _SIGNED_FIELDS
                 and self.distribution != "lognormal" and not self.low > 0):
-            raise ValueError(f"{where}: a relative factor on {self.target!r} must stay > 0: "
-                             f"low must be > 0, got {self.low}")
+            bad("low", f"must be > 0: a relative factor on {self.target!r} multiplies a value "
+                       f"that must stay > 0, got {self.low}")
         if self.mode == "absolute" and self.target in ("inertia", "added_mass"):
-            raise ValueError(f"{where}: target {self.target!r} takes mode 'relative' only "
-                             "(an offset would break the matrix's definiteness)")
+            bad("mode", f"must be 'relative' for target {self.target!r} (an offset would break "
+                        f"the matrix's definiteness), got {self.mode!r}")
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
         """Inverse CDF: draws of this factor for unit-cube coordinates ``u`` in [0, 1)."""
@@ -189,13 +205,14 @@ class UncertaintySpec:
         object.__setattr__(self, "factors", tuple(self.factors))
         if not self.factors:
             raise ValueError("factors: need at least one factor")
-        for f in self.factors:
+        for i, f in enumerate(self.factors):
             if not isinstance(f, Factor):
-                raise ValueError(f"factors: every entry must be a Factor, got {type(f).__name__}")
+                raise ValueError(f"factors[{i}]: must be a Factor, got {type(f).__name__}")
         names = [f.name for f in self.factors]
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise ValueError(f"factors: names must be unique, repeated {dup}")
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f"factors[{i}].name: must be unique, {name!r} is also "
+                                 f"factors[{names.index(name)}]")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
                 or not 0 <= int(self.seed) < 2**63:
             raise ValueError(f"seed: must be an integer in [0, 2^63), got {self.seed!r}")
@@ -248,9 +265,14 @@ class UncertaintySpec:
             if bad:
                 raise ValueError(f"factors[{i}]: unknown keys {sorted(bad)}; allowed "
                                  f"{sorted(fields)}")
-            if "name" not in row or "target" not in row:
-                raise ValueError(f"factors[{i}]: needs 'name' and 'target'")
-            factors.append(Factor(**row))
+            for field in ("name", "target"):
+                if field not in row:
+                    raise ValueError(f"factors[{i}].{field}: missing (every factor needs "
+                                     "'name' and 'target')")
+            try:
+                factors.append(Factor(**row))
+            except SpecError as exc:
+                raise ValueError(f"factors[{i}].{exc.field}: {exc.why}") from None
         return cls(factors=tuple(factors), **d)
 
     @classmethod
@@ -298,8 +320,8 @@ def _check_overlaps(factors):
 
     ``current_speed`` and ``current_direction`` compose (polar coordinates of the horizontal
     current), but each excludes a ``current`` factor on its x or y component."""
-    claimed: dict[str, set] = {}
-    for f in factors:
+    claimed: dict[str, dict] = {}
+    for i, f in enumerate(factors):
         if f.target in CURRENT_TARGETS:
             group, entries = "current", {f.target}
         elif f.target == "current":
@@ -310,11 +332,13 @@ def _check_overlaps(factors):
         else:
             group = f.target
             entries = set(f.index if f.index is not None else range(_target_length(f.target) or 1))
-        taken = claimed.setdefault(group, set())
-        if taken & entries:
-            raise ValueError(f"factors: {f.name!r} drives entries of {f.target!r} that another "
-                             "factor already drives (each entry at most one factor)")
-        taken |= entries
+        taken = claimed.setdefault(group, {})
+        shared = entries & set(taken)
+        if shared:
+            raise ValueError(f"factors[{i}].index: {f.name!r} drives entries of {f.target!r} "
+                             f"that factors[{taken[min(shared, key=str)]}] already drives "
+                             "(each entry at most one factor)")
+        taken.update(dict.fromkeys(entries, i))
 
 
 def _qmc(kind, d, rng):
@@ -401,39 +425,19 @@ def _apply(base: np.ndarray, f: Factor, draw: np.ndarray) -> np.ndarray:
     return out
 
 
-def sample_ensemble(spec: UncertaintySpec, indices, dtype=jnp.float64,
-                    base: UVMSParams | None = None, zeta0=None) -> Ensemble:
-    """Sampled plants and initial states for members ``indices``.
-
-    ``base`` defaults to ``scenario_plant("default")`` (Tables 3.1-3.2 with the 0.2 m/s current
-    along inertial x); the initial state is ``zeta0`` (default ``joint_task_initial_zeta()``;
-    a task's ``initial_zeta()``, ``jaxuvms.scenarios``) at rest, plus the ``zeta0``/``xi0``
-    offsets. Computed in float64 on the host, validated (``validate``: masses
-    and volumes > 0, inertias SPD, ...), then cast to ``dtype``.
-    """
-    dtype = jnp.dtype(dtype)
-    if dtype not in (jnp.float32, jnp.float64):
-        raise ValueError(f"dtype: must be float32 or float64, got {dtype}")
-    if dtype == jnp.float64 and not jax.config.read("jax_enable_x64"):
-        raise ValueError("dtype: float64 needs jax_enable_x64")
-    base = scenario_plant("default") if base is None else base
-    indices = np.asarray(indices)
-    unit = sample_unit(spec, indices)
-    draws = factor_values(spec, unit)
-    n = indices.size
+def _host_plants(spec: UncertaintySpec, draws: np.ndarray, base: UVMSParams) -> dict:
+    """The plants' fields ``{name: (n, *shape)}`` in float64 for factor draws ``(n, dim)``
+    (the initial-state factors are left to the caller)."""
+    n = draws.shape[0]
     host = {k: np.broadcast_to(np.asarray(getattr(base, k), np.float64),
                                (n,) + FIELD_SHAPES[k]).copy() for k in FIELD_SHAPES}
-    zeta0 = joint_task_initial_zeta(np.float64) if zeta0 is None else zeta0
-    zeta0 = np.broadcast_to(np.asarray(zeta0, np.float64), (n, 9)).copy()
-    xi0 = np.zeros((n, 9))
-    states = {"zeta0": zeta0, "xi0": xi0}
     speed = np.hypot(host["current"][:, 0], host["current"][:, 1])
     heading = np.arctan2(host["current"][:, 1], host["current"][:, 0])
     current_derived = False
     for j, f in enumerate(spec.factors):
         if f.target in STATE_TARGETS:
-            states[f.target] = _apply(states[f.target], f, draws[:, j])
-        elif f.target == "current_speed":
+            continue
+        if f.target == "current_speed":
             speed = speed * draws[:, j] if f.mode == "relative" else speed + draws[:, j]
             current_derived = True
         elif f.target == "current_direction":
@@ -447,6 +451,68 @@ def sample_ensemble(spec: UncertaintySpec, indices, dtype=jnp.float64,
                              f"{speed.min():g}; raise the factor's low bound")
         host["current"][:, 0] = speed * np.cos(heading)
         host["current"][:, 1] = speed * np.sin(heading)
+    return host
+
+
+def check_draws(spec: UncertaintySpec, base: UVMSParams | None = None) -> None:
+    """Raise ``ValueError`` unless every draw ``spec`` can make gives a valid plant.
+
+    Each parameter entry is driven by at most one factor, as a product with or a sum of its
+    draw (monotone in it), and ``validate`` checks bounds on entries (masses > 0, volumes
+    >= 0, finite, ...) or properties that a positive scale keeps (inertias SPD; relative
+    factors on them are > 0). So every reachable plant is valid exactly when each factor alone,
+    at either end of its range (its inverse CDF at the ends of the unit interval, as
+    ``ppf`` clips them; +-8.2 std for an untruncated normal), gives a valid plant. The error
+    names the factor's entry (``factors[<i>]``), that range and the field that fails. ``base``
+    as in ``sample_ensemble``. Costs two plant validations per factor, whatever the ensemble.
+    """
+    base = scenario_plant("default") if base is None else base
+    neutral = np.array([1.0 if f.mode == "relative" else 0.0 for f in spec.factors])
+    for j, f in enumerate(spec.factors):
+        if f.target in STATE_TARGETS:
+            continue  # initial offsets: any finite value is a start
+        try:
+            ends = f.ppf(np.array([0.0, 1.0]))
+        except ValueError as exc:  # a truncation that holds no probability mass
+            raise ValueError(f"factors[{j}] ({f.name!r}): {exc}") from None
+        draws = np.tile(neutral, (2, 1))
+        draws[:, j] = ends
+        try:
+            validate(UVMSParams(**_host_plants(spec, draws, base)))
+        except ValueError as exc:
+            raise ValueError(f"factors[{j}] ({f.name!r}): its draws reach [{ends[0]:.6g}, "
+                             f"{ends[1]:.6g}] ({f.mode}), which gives an invalid plant: {exc}; "
+                             "narrow or truncate the factor (low/high)") from None
+
+
+def sample_ensemble(spec: UncertaintySpec, indices, dtype=jnp.float64,
+                    base: UVMSParams | None = None, zeta0=None) -> Ensemble:
+    """Sampled plants and initial states for members ``indices``.
+
+    ``base`` defaults to ``scenario_plant("default")`` (Tables 3.1-3.2 with the 0.2 m/s current
+    along inertial x); the initial state is ``zeta0`` (default ``joint_task_initial_zeta()``;
+    a task's ``initial_zeta()``, ``jaxuvms.scenarios``) at rest, plus the ``zeta0``/``xi0``
+    offsets. Computed in float64 on the host, validated (``validate``: masses
+    and volumes > 0, inertias SPD, ...), then cast to ``dtype``. ``check_draws`` proves the
+    validation passes for every member before any is drawn.
+    """
+    dtype = jnp.dtype(dtype)
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype: must be float32 or float64, got {dtype}")
+    if dtype == jnp.float64 and not jax.config.read("jax_enable_x64"):
+        raise ValueError("dtype: float64 needs jax_enable_x64")
+    base = scenario_plant("default") if base is None else base
+    indices = np.asarray(indices)
+    unit = sample_unit(spec, indices)
+    draws = factor_values(spec, unit)
+    n = indices.size
+    host = _host_plants(spec, draws, base)
+    zeta0 = joint_task_initial_zeta(np.float64) if zeta0 is None else zeta0
+    states = {"zeta0": np.broadcast_to(np.asarray(zeta0, np.float64), (n, 9)).copy(),
+              "xi0": np.zeros((n, 9))}
+    for j, f in enumerate(spec.factors):
+        if f.target in STATE_TARGETS:
+            states[f.target] = _apply(states[f.target], f, draws[:, j])
     plant = UVMSParams(**{k: jnp.asarray(v, dtype) for k, v in host.items()})
     if n:
         validate(UVMSParams(**host))
@@ -502,7 +568,9 @@ __all__ = [
     "METHODS",
     "MODES",
     "TARGETS",
+    "SpecError",
     "UncertaintySpec",
+    "check_draws",
     "default_spec",
     "factor_values",
     "sample_ensemble",

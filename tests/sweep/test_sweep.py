@@ -104,7 +104,7 @@ def test_workers_give_the_same_members_and_stop_cleanly(tmp_path, chunked, monke
 def test_resume_refuses_a_different_sweep(tmp_path):
     config = SweepConfig(**{**CONFIG.__dict__, "chunk": 1, "members": 3})
     out = tmp_path / "sweep"
-    run_sweep(config, SPEC, out=out, max_chunks=0, progress=False)
+    run_sweep(config, SPEC, out=out, max_chunks=1, progress=False)
     longer = SweepConfig(**{**config.__dict__, "duration": 0.4})
     with pytest.raises(ValueError, match=r"config\.duration: folder has 0\.3"):
         run_sweep(longer, SPEC, out=out, resume=True, progress=False)

@@ -1,6 +1,7 @@
 """Uncertainty spec: validation at the boundary, TOML round trip, layout-independent draws,
 inverse CDFs against scipy's own distributions, and the sampled plants against the spec."""
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -22,20 +23,27 @@ from jaxuvms.uncertainty import (
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(name="a", target="masses"), "target must be one of"),
-    (dict(name="a", target="mass", low=1.1, high=0.9), "finite low < high"),
-    (dict(name="a", target="mass", distribution="beta", low=0.9, high=1.1), "distribution"),
-    (dict(name="a", target="mass", distribution="normal", mean=1.0, std=0.0), "std must be"),
-    (dict(name="a", target="mass", low=-0.1, high=1.1), "must stay > 0"),
-    (dict(name="a", target="mass", distribution="normal", mean=1, std=0.1), "must stay > 0"),
-    (dict(name="a", target="mass", low=0.9, high=1.1, index=(4,)), r"\[0, 3\]"),
-    (dict(name="a", target="rho", low=0.9, high=1.1, index=(0,)), "scalar target"),
-    (dict(name="a", target="zeta0", low=-0.1, high=0.1), "mode 'absolute'"),
-    (dict(name="a", target="inertia", low=-0.1, high=0.1, mode="absolute"), "'relative' only"),
-    (dict(name="a", target="mass", low=0.9, high=1.1, mode="scaled"), "mode must be"),
-    (dict(name="", target="mass", low=0.9, high=1.1), "name"),
+    (dict(name="a", target="masses"), "^factor 'a': target: must be one of"),
+    (dict(name="a", target="mass", low=1.1, high=0.9), r"high: must be > low = 1\.1"),
+    (dict(name="a", target="mass", distribution="beta", low=0.9, high=1.1),
+     "distribution: must be one of"),
+    (dict(name="a", target="mass", distribution="normal", mean=1.0, std=0.0),
+     "std: must be finite and > 0"),
+    (dict(name="a", target="mass", low=-0.1, high=1.1), "low: must be > 0: a relative"),
+    (dict(name="a", target="mass", distribution="normal", mean=1, std=0.1), "low: must be > 0"),
+    (dict(name="a", target="mass", low=0.9, high=1.1, index=(4,)), r"index: .*\[0, 3\]"),
+    (dict(name="a", target="mass", low=0.9, high=1.1, index=1.5), r"index: .*\[0, 3\]"),
+    (dict(name="a", target="rho", low=0.9, high=1.1, index=(0,)), "index: .*scalar target"),
+    (dict(name="a", target="zeta0", low=-0.1, high=0.1), "mode: must be 'absolute'"),
+    (dict(name="a", target="inertia", low=-0.1, high=0.1, mode="absolute"),
+     "mode: must be 'relative'"),
+    (dict(name="a", target="mass", low=0.9, high=1.1, mode="scaled"), "mode: must be one of"),
+    (dict(name="", target="mass", low=0.9, high=1.1), "^name: must be a non-empty string"),
     (dict(name="a", target="mass", distribution="lognormal", std=0.1, high=-1.0),
-     "high must be > 0"),
+     "high: must be > 0"),
+    (dict(name="a", target="mass", low="abc", high=1.1), "low: must be a number, got 'abc'"),
+    (dict(name="a", target="mass", low=True, high=1.1), "low: must be a number, got True"),
+    (dict(name="a", target="mass", low=0.9, high=math.nan), "high: must be a number, got nan"),
 ])
 def test_factor_rejects_bad_fields(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -48,9 +56,9 @@ def test_spec_rejects_bad_fields():
         UncertaintySpec((f,), method="halton")
     with pytest.raises(ValueError, match="seed"):
         UncertaintySpec((f,), seed=-1)
-    with pytest.raises(ValueError, match="names must be unique"):
+    with pytest.raises(ValueError, match=r"factors\[1\]\.name: must be unique"):
         UncertaintySpec((f, Factor("m", "volume", low=0.9, high=1.1)))
-    with pytest.raises(ValueError, match="already drives"):
+    with pytest.raises(ValueError, match=r"factors\[1\]\.index: .*factors\[0\] already drives"):
         UncertaintySpec((f, Factor("m0", "mass", low=0.9, high=1.1, index=0)))
     with pytest.raises(ValueError, match="already drives"):
         UncertaintySpec((Factor("s", "current_speed", low=0.5, high=1.5),
@@ -173,3 +181,25 @@ def test_sampled_plants_are_validated():
         sample_ensemble(spec, np.arange(4))
     with pytest.raises(ValueError, match="indices"):
         sample_unit(default_spec(), np.array([-1, 2]))
+
+
+def test_check_draws_names_the_factor_whose_range_makes_an_invalid_plant():
+    """Every draw a spec can make is checked before any member is drawn: the ends of each
+    factor's range (an untruncated normal reaches +-8.2 std)."""
+    from jaxuvms.uncertainty import check_draws
+
+    check_draws(default_spec())
+    link = Factor("link_mass", "mass", "normal", mean=0.0, std=1.0, mode="absolute", index=1)
+    with pytest.raises(ValueError, match=r"^factors\[1\] \('link_mass'\): its draws reach "
+                                         r"\[-8\.2.*mass: must be > 0"):
+        check_draws(UncertaintySpec((default_spec().factors[0], link)))
+    # truncated at -4 kg it is valid (the 5 kg link keeps > 0), and the draws pass validate
+    spec = UncertaintySpec((dataclasses.replace(link, low=-4.0),), method="random")
+    check_draws(spec)
+    sample_ensemble(spec, np.arange(64))
+    with pytest.raises(ValueError, match=r"^factors\[0\] \('v'\).*current_speed: sampled"):
+        check_draws(UncertaintySpec((Factor("v", "current_speed", low=-0.3, high=0.1,
+                                            mode="absolute"),)))
+    with pytest.raises(ValueError, match=r"^factors\[0\] \('far'\).*no probability mass"):
+        check_draws(UncertaintySpec((Factor("far", "mass", "normal", mean=1.0, std=1e-3,
+                                            low=2.0, high=3.0),)))
