@@ -30,7 +30,8 @@ In one process:
   6. With --profile only: where the DL loop's time goes (``profile_stages``), kernel time per
      part (plant, nominal model, controller and rollout) and per stage of the fast path, from
      an XLA trace of one run at B = 1024 (20 steps).
-Results go to --out (default benchmarks/results/closed_loop.json), rewritten after every
+Results go to --out (default benchmarks/results/closed_loop.json), with the command as run and
+the machine (``harness.machine``: CPU model, SIMD flags, cores, load), rewritten after every
 measurement, so an interrupted run keeps what it measured.
 """
 
@@ -39,7 +40,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
@@ -49,14 +49,9 @@ if "--profile" in sys.argv:  # XLA reads its flags when the backend starts: befo
 
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
+import harness  # noqa: E402
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
@@ -67,22 +62,16 @@ from jaxuvms.control import (  # noqa: E402
     DL_SMOOTH,
     NN,
     closed_loop,
+    joint_task,
     joint_task_initial_zeta,
     nominal_model,
     scenario_plant,
 )
-from jaxuvms.control.references import joint_task  # noqa: E402
 from jaxuvms.dynamics import State, rigid_body_only, seed_uvms, step  # noqa: E402
 from jaxuvms.dynamics.nominal import nominal_torque  # noqa: E402
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 DT = 1e-3
-
-
-def _write(path, results):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, path)
 
 
 def _plants(batch, dtype, seed=0):
@@ -103,12 +92,8 @@ def _forward_fn(controller, n_steps):
 
 
 def _best_time(fn, *args, repeats=3):
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - start)
-    return best
+    """Best of ``repeats`` timed calls of ``fn(*args)`` to completion (no warm-up call)."""
+    return harness.timed(lambda: jax.block_until_ready(fn(*args)), max_rep=repeats)["best_s"]
 
 
 def measure_forward(controller, dtype_name, batch, n_steps):
@@ -172,25 +157,20 @@ def measure_yardstick(batch=2048, n_steps=200, rounds=7):
     if mujoco is not None:
         for threads in (1, 2):
             contenders[f"mujoco_{threads}_thread"] = (mujoco(threads), batch * n_steps)
-    times = {name: [] for name in contenders}
-    for name, (run, _) in contenders.items():
-        run()  # warm-up
-    for _ in range(rounds):
-        for name, (run, member_steps) in contenders.items():
-            start = time.perf_counter()
-            run()
-            times[name].append(1e6 * (time.perf_counter() - start) / member_steps)
+    res = harness.interleaved({name: run for name, (run, _) in contenders.items()}, rounds)
+    times = {name: [1e6 * t / member_steps for per_round in res["samples_s"][name]
+                    for t in per_round]
+             for name, (_, member_steps) in contenders.items()}
     out = {"batch": batch, "n_steps": n_steps, "rounds": rounds, "compile_s": compile_s,
            "us_per_member_step": times,
            "median_us": {k: float(np.median(v)) for k, v in times.items()},
            "best_us": {k: float(np.min(v)) for k, v in times.items()},
-           "load_average": os.getloadavg()}
+           "rounds_won": res["rounds_won"], "load_average": os.getloadavg()}
     if mujoco is not None:
         out["dl_2_thread_over_mujoco_2_thread"] = {
             "median": out["median_us"]["dl_2_thread"] / out["median_us"]["mujoco_2_thread"],
             "best": out["best_us"]["dl_2_thread"] / out["best_us"]["mujoco_2_thread"],
-            "rounds_faster": int(sum(a < b for a, b in zip(times["dl_2_thread"],
-                                                           times["mujoco_2_thread"])))}
+            "rounds_faster": harness.rounds_faster(res, "dl_2_thread", "mujoco_2_thread")}
     return out
 
 
@@ -334,13 +314,7 @@ def measure_mujoco(n_steps):
     batch, nstep = 1024, max(20, n_steps // 20)
     rollout = _mujoco_batched(batch, nstep)
     for threads in (1, 2):
-        run = rollout(threads)
-        run()  # warm-up
-        best = np.inf
-        for _ in range(3):
-            start = time.perf_counter()
-            run()
-            best = min(best, time.perf_counter() - start)
+        best = harness.timed(rollout(threads), max_rep=3, warmup=1)["best_s"]
         batched[f"{threads}_thread"] = 1e6 * best / (batch * nstep)
     return {"mj_step_python_loop_us": loop_us, "rollout_c_loop_us": rollout_us,
             "rollout_batched_1024_us": batched,
@@ -438,21 +412,16 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds: must be >= 1, got {args.rounds}")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     batches = (1, 1024) if args.quick else (1, 16, 256, 1024, 4096)
     if args.full:
         batches += (16384,)
-    results = {"meta": {"command": " ".join(["python", "benchmarks/closed_loop.py"]
-                                             + (argv if argv is not None else sys.argv[1:])),
-                        "date": time.strftime("%Y-%m-%d %H:%M:%S"), "jax": jax.__version__,
-                        "backend": jax.default_backend(), "cpu": platform.processor(),
-                        "cpus": os.cpu_count(), "load_average_start": os.getloadavg()},
-               "mujoco": None, "parts": None, "forward": [], "reverse": [],
-               "yardstick_rounds": None}
+    results = harness.Results(args.out, __file__, argv, mujoco=None, parts=None, forward=[],
+                              reverse=[], yardstick_rounds=None)
+    print("[machine]", harness.describe(results["machine"]), flush=True)
 
     def yardstick_rounds():
-        results["yardstick_rounds"] = r = measure_yardstick(rounds=args.rounds)
-        _write(args.out, results)
+        results.add("yardstick_rounds", measure_yardstick(rounds=args.rounds))
+        r = results["yardstick_rounds"]
         print("[yardstick rounds] median us/member-step", r["median_us"], "best",
               r["best_us"], "DL 2 threads / MuJoCo 2 threads",
               r.get("dl_2_thread_over_mujoco_2_thread"), flush=True)
@@ -461,26 +430,23 @@ def main(argv=None):
         yardstick_rounds()
         return 0
     if args.profile:
-        results["profile"] = r = profile_stages()
-        _write(args.out, results)
+        results.add("profile", profile_stages())
+        r = results["profile"]
         for row in r.get("rows", []):
             print(f"[profile] {row['part']:24s} {row['stage']:16s} {100 * row['share']:5.1f}%  "
                   f"{row['kernels_per_step']:6.0f} kernels/step", flush=True)
         print("[profile]", {k: v for k, v in r.items() if k != "rows"}, flush=True)
         return 0
-    results["mujoco"] = measure_mujoco(2000 if args.quick else 20000)
+    results.add("mujoco", measure_mujoco(2000 if args.quick else 20000))
     print("[mujoco]", results["mujoco"], flush=True)
-    _write(args.out, results)
-    results["parts"] = {"batch": 1024, "n_steps": 50, "dtype": "float64",
-                        **measure_parts(1024, 50)}
-    _write(args.out, results)
+    results.add("parts", {"batch": 1024, "n_steps": 50, "dtype": "float64",
+                          **measure_parts(1024, 50)})
     for controller in (BS, NN, DL):
         for dtype_name in ("float64", "float32"):
             for batch in batches:
                 n_steps = 50 if batch >= 1024 else 200
                 r = measure_forward(controller, dtype_name, batch, n_steps)
-                results["forward"].append(r)
-                _write(args.out, results)
+                results.add("forward", r)
                 print(f"[forward] {r['controller']:3s} {dtype_name} B={batch:6d} "
                       f"{r['us_per_member_step']:9.3f} us/member-step "
                       f"({r['member_steps_per_s']:.3g}/s), compile {r['compile_s']:.1f} s",
@@ -489,17 +455,14 @@ def main(argv=None):
     for checkpoint in (False, True):
         for n_steps in horizons[:1] if args.quick and not checkpoint else horizons:
             r = measure_reverse(8, n_steps, 10, checkpoint)
-            results["reverse"].append(r)
-            _write(args.out, results)
+            results.add("reverse", r)
             mem = r["gradient_memory"] or {}
             print(f"[reverse] DL_SMOOTH B=8 T={n_steps} checkpoint={checkpoint}: gradient "
                   f"{r['gradient_over_forward']:.2f}x forward, temp "
                   f"{mem.get('temp_bytes', float('nan')) / 2**20:.2f} MiB", flush=True)
     yardstick_rounds()
-    results["meta"]["load_average_end"] = os.getloadavg()
-    results["yardstick"] = _yardstick(results)
+    results.add("yardstick", _yardstick(results))
     print("[yardstick]", results["yardstick"], flush=True)
-    _write(args.out, results)
     return 0
 
 

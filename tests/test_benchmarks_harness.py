@@ -1,6 +1,7 @@
 """benchmarks/harness.py (the machine dict, peak estimate, timers, interleaved rounds, JSON)
 and that every benchmark script still starts (``--help``)."""
 
+import importlib
 import importlib.util
 import json
 import os
@@ -176,3 +177,25 @@ def test_every_benchmark_script_starts():
         for name, proc in pool.map(run, SCRIPTS):
             assert proc.returncode == 0, f"{name} --help: {proc.stderr[-2000:]}"
             assert "usage:" in proc.stdout, name
+
+
+def _bench_module(name, monkeypatch):
+    """A benchmark script imported as a module, as Python runs it: its folder on sys.path."""
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    monkeypatch.delitem(sys.modules, name, raising=False)
+    return importlib.import_module(name)
+
+
+def test_closed_loop_yardstick_rounds_on_the_harness(monkeypatch):
+    """The DL-against-MuJoCo rounds, with instant contenders: per-round samples per
+    member-step, rounds won, and the pairwise count of the issue's "must"."""
+    cl = _bench_module("closed_loop", monkeypatch)
+    monkeypatch.setattr(cl, "_split_runner", lambda *args: ((lambda: None), 0.5))
+    monkeypatch.setattr(cl, "_mujoco_batched", lambda batch, nstep: lambda threads: lambda: None)
+    out = cl.measure_yardstick(batch=4, n_steps=5, rounds=3)
+    assert set(out["us_per_member_step"]) == {"dl_1_thread", "dl_2_thread", "mujoco_1_thread",
+                                              "mujoco_2_thread"}
+    assert all(len(v) == 3 for v in out["us_per_member_step"].values())
+    assert sum(out["rounds_won"].values()) >= 3
+    assert 0 <= out["dl_2_thread_over_mujoco_2_thread"]["rounds_faster"] <= 3
+    assert out["compile_s"] == {"dl_1_thread": 0.5, "dl_2_thread": 0.5}
