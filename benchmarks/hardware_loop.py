@@ -41,29 +41,24 @@ What it measures (see benchmarks/hardware_loop.md for the numbers and how to rea
   6. The real transport in real time: the loop through pyserial on a pty (the monotonic clock
      and time.sleep; the emulator thread answers first-order servos with 1 ms USB latency),
      16 Hz, nn: cycle time, lateness of each cycle's start against its slot, overruns.
-Results go to --out (default benchmarks/results/hardware_loop.json).
+Results go to --out (default benchmarks/results/hardware_loop.json), with the command as run
+and the machine (``harness.machine``: CPU model, SIMD flags, cores, load), rewritten after each
+item.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
+import itertools
 import os
-import platform
 import re
 import sys
 import tempfile
 import time
 
+import harness
+import jax
 import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # as the CLI's default --dtype float64
 
@@ -76,6 +71,7 @@ from jaxuvms.hardware.loop import (LoopConfig, jitted_compensator, reference_tab
                                    run_loop)
 from jaxuvms.hardware.virtual import Timing, VirtualBus, VirtualPort  # noqa: E402
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 IDS = (1, 2, 3, 4)
 BYTE_S = 10e-6  # 10 bits per byte at 1 Mbps
 TURNAROUND_S = 20e-6  # Timing's default (xevelabs: AX-12 READ turnaround ~22 us at RDT 0)
@@ -207,6 +203,8 @@ def call_anatomy(n: int, cold_calls: int, evict_mib: int = 8) -> dict:
         c = jitted_compensator(mode, 16.0)
         flat = c.step
         io = np.concatenate((c.initial_state, *m, *r))
+        # private on purpose: the anatomy times the compiled executable inside the public
+        # step (``_compiled``) on its packed parameters (``_packed_params``)
         packed = flat._packed_params
         whole = lambda c=c: c.step(c.params, c.initial_state, m, r)  # noqa: E731
         for fn in (whole, lambda: flat._compiled(packed, io)):
@@ -232,39 +230,29 @@ def interleaved_rounds(per_round: int, rounds: int, warmup_s: float = 2.0) -> di
 
     def stepper(mode):
         c = jitted_compensator(mode, 16.0)
-        state = [c.initial_state]
+        state, count = [c.initial_state], itertools.count()
 
-        def call(k):
-            state[0], seconds = _timed_call(c, c.step, state[0], refs, rng, k)
+        def call():
+            state[0], seconds = _timed_call(c, c.step, state[0], refs, rng, next(count))
             return seconds
         return call
 
-    def numpy_call(k):
+    def numpy_call():
         tic = time.perf_counter()
         numpy_step()
         return time.perf_counter() - tic
 
     calls = {"numpy_yardstick": numpy_call, **{mode: stepper(mode) for mode in MODES}}
-    end, k = time.perf_counter() + warmup_s, 0
-    while time.perf_counter() < end:
-        for call in calls.values():
-            call(k)
-        k += 1
-    samples = {label: [] for label in calls}
-    round_p99 = {label: [] for label in calls}
-    for _ in range(rounds):
-        for label, call in calls.items():
-            us = [1e6 * call(k) for k in range(per_round)]
-            samples[label] += us
-            round_p99[label].append(float(np.percentile(us, 99)))
+    res = harness.interleaved(calls, rounds, per_round=per_round, warmup_calls=0,
+                              warmup_s=warmup_s, self_timed=True)
     out = {}
-    for label, us in samples.items():
-        us = np.asarray(us)
+    for label, per_round_s in res["samples_s"].items():
+        us = 1e6 * np.asarray(per_round_s)
+        round_p99 = [float(np.percentile(r, 99)) for r in us]
         out[label] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
                       "share_over_50us": float(np.mean(us > 50.0)),
-                      "round_p99_us": round_p99[label],
-                      "rounds_with_p99_within_50us": int(np.sum(np.asarray(round_p99[label])
-                                                                <= 50.0)),
+                      "round_p99_us": round_p99,
+                      "rounds_with_p99_within_50us": int(np.sum(np.asarray(round_p99) <= 50.0)),
                       "n": int(us.size)}
     return {"rounds": rounds, "per_round": per_round, "warmup_s": warmup_s, "results": out}
 
@@ -388,40 +376,33 @@ def main(argv=None) -> int:
     if not 1 <= rounds <= 1000:
         ap.error(f"argument --rounds: must be an integer in [1, 1000], got {rounds}")
     n_steps, duration, cycles = (500, 2.0, 5) if args.quick else (5000, 20.0, 20)
-    result = {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "jax": jax.__version__, "cpus": os.cpu_count(),
-                    "load_average_at_start": os.getloadavg()},
-        "command": " ".join(["python benchmarks/hardware_loop.py",
-                             *(sys.argv[1:] if argv is None else argv)]),
-        "dtype": "float64",
-    }
+    result = harness.Results(args.out, __file__, argv, dtype="float64")
+    print("machine:", harness.describe(result["machine"]))
 
     if args.anatomy:
         anatomy(result, n_steps)
         return _write(result, args.out)
     if not args.rounds_only:
         print("1. jitted compensator step from Python (us)")
-        result["step"] = {}
-        result["yardstick_before"] = python_yardstick(n_steps)
+        result.add("step", {})
+        result.add("yardstick_before", python_yardstick(n_steps))
         for mode in MODES:
-            result["step"][mode] = step_timing(mode, n_steps)
+            result.add("step", {mode: step_timing(mode, n_steps)})
             s = result["step"][mode]
             print(f"  {mode:7s} " + " | ".join(
                 f"{label}: median {s[label]['median_us']:6.1f} p99 {s[label]['p99_us']:6.1f}"
                 for label in ("back_to_back", "python_work_between", "float32_back_to_back",
                               "jit_on_pytrees_back_to_back")) + f" | {s['compiled']}")
-        result["yardstick_after"] = python_yardstick(n_steps)
+        result.add("yardstick_after", python_yardstick(n_steps))
     print("1a. interleaved rounds (float64, back to back, 2 s warm-up)")
-    result["step_rounds"] = interleaved_rounds(100 if args.quick else 1000, rounds)
+    result.add("step_rounds", interleaved_rounds(100 if args.quick else 1000, rounds))
     for label, r in result["step_rounds"]["results"].items():
         print(f"  {label:15s} median {r['median_us']:6.1f} p99 {r['p99_us']:6.1f} us, "
               f"{100 * r['share_over_50us']:.2f}% over 50 us; round p99s "
               + " ".join(f"{x:.0f}" for x in r["round_p99_us"])
               + f" ({r['rounds_with_p99_within_50us']} of {len(r['round_p99_us'])} <= 50)")
     for key in ("yardstick_before", "yardstick_after"):
-        if key in result:
+        if key in result.data:
             y = result[key]
             print(f"  {key}: NumPy function (no JAX) median "
                   f"{y['numpy_function']['median_us']:.1f} p99 "
@@ -432,14 +413,14 @@ def main(argv=None) -> int:
     anatomy(result, n_steps)
 
     print("2-4. loops on the virtual bus (virtual-clock cycle times; host time per cycle)")
-    result["virtual_bus"] = []
+    result.add("virtual_bus", [])
     for latency in (1e-3, 4e-3):
         for rdt in (250, 0):
             ours = this_loop("nn", latency, rdt, duration)
             theirs = appendix_a_loop(latency, rdt, cycles)
             row = {"usb_latency_ms": 1e3 * latency, "return_delay_time": rdt,
                    "this_loop": ours, "appendix_a_loop": theirs}
-            result["virtual_bus"].append(row)
+            result.add("virtual_bus", row)
             print(f"  L = {1e3 * latency:.0f} ms, RDT {rdt:3d}: this loop "
                   f"{ours['packets_per_cycle']:.0f} packets ({ours['round_trips_per_cycle']:.0f}"
                   f" round trips), {ours['virtual_cycle_ms']:.2f} ms | Appendix A "
@@ -449,36 +430,37 @@ def main(argv=None) -> int:
                   f"{ours['host_ms_per_cycle']:.3f} ms/cycle")
     host_s = 1e-3 * float(np.median([r["this_loop"]["host_ms_per_cycle"]
                                      for r in result["virtual_bus"]]))
-    result["host_ms_per_cycle_median"] = 1e3 * host_s
+    result.add("host_ms_per_cycle_median", 1e3 * host_s)
 
     print(f"5. U2D2 at 1 Mbps, estimated (host {1e3 * host_s:.3f} ms per cycle)")
-    result["u2d2_estimate"] = []
+    result.add("u2d2_estimate", [])
     for latency in (1e-3, 4e-3):
         for rdt in (0, 250):
             for mode, sync_bytes in (("position", 20), ("torque", 36)):
                 est = u2d2_estimate(latency, rdt, host_s, sync_bytes=sync_bytes)
                 est.update(usb_latency_ms=1e3 * latency, return_delay_time=rdt, mode=mode)
-                result["u2d2_estimate"].append(est)
+                result.add("u2d2_estimate", est)
                 print(f"  L = {1e3 * latency:.0f} ms, RDT {rdt:3d}, {mode:8s}: bus "
                       f"{est['bus_ms']:.2f} ms + host -> {est['cycle_ms']:.2f} ms, "
                       f"{est['rate_hz']:.0f} Hz")
     print("6. the loop through pyserial on a pty, real time")
-    result["pty_real_time"] = pty_run(5.0 if args.quick else 20.0)
+    result.add("pty_real_time", pty_run(5.0 if args.quick else 20.0))
     r = result["pty_real_time"]
     print(f"  {r['cycles']} cycles at 16 Hz: cycle median {r['cycle_ms']['median']:.2f} ms, "
           f"p99 {r['cycle_ms']['p99']:.2f} ms; start lateness median "
           f"{r['late_ms']['median']:.3f} ms, p99 {r['late_ms']['p99']:.3f} ms; "
           f"{r['overruns']} overruns, {r['retries']} retries")
-    result["formula"] = ("T = N (10 us (8 + 6 + n) + 20 us + 2 us RDT + L) + 10 us B_sync + "
+    result.add("formula", ("T = N (10 us (8 + 6 + n) + 20 us + 2 us RDT + L) + 10 us B_sync + "
                          "T_host; N = 4, n = 6, B_sync = 20 (goal, L=2) or 36 (torque mode, "
-                         "L=6)")
+                         "L=6)"))
     return _write(result, args.out)
 
 
-def anatomy(result: dict, n_steps: int) -> None:
+def anatomy(result: harness.Results, n_steps: int) -> None:
     """Item 1b into ``result``, printed."""
     print("1b. where a call goes (median us), and calls with cold caches")
-    result["call_anatomy"] = a = call_anatomy(4 * n_steps, max(50, n_steps // 12))
+    result.add("call_anatomy", call_anatomy(4 * n_steps, max(50, n_steps // 12)))
+    a = result["call_anatomy"]
     print(f"  NumPy yardstick: warm {a['numpy_yardstick_warm_us']:.1f}, cold "
           f"{a['numpy_yardstick_cold_us']:.1f} ({a['evict_mib']} MiB streamed before each of "
           f"{a['cold_calls']} calls)")
@@ -490,12 +472,8 @@ def anatomy(result: dict, n_steps: int) -> None:
               f"{x['concatenate_inputs_us']:4.1f} | step with cold caches {x['step_cold_us']:6.1f}")
 
 
-def _write(result: dict, path: str) -> int:
-    result["machine"]["load_average_at_end"] = os.getloadavg()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(result, f, indent=2)
-        f.write("\n")
+def _write(result: harness.Results, path: str) -> int:
+    result.save()
     print(f"wrote {path}")
     return 0
 
