@@ -12,7 +12,10 @@ garbage before a header and discarding well-formed statuses from other IDs (late
 earlier requests), and validate the status strictly
 (:func:`jaxuvms.hardware.protocol.parse_status`). A timeout, a malformed status or a status
 flagging an instruction checksum error is retried up to ``retries`` times; other error bits
-raise :class:`ServoError` at once (retrying cannot clear an overload).
+raise :class:`ServoError` at once (retrying cannot clear an overload). A failure of the port
+itself -- what pyserial and the tty layer raise when the adapter is unplugged or the pty's other
+end closes (``serial.SerialException``, ``OSError``, ``termios.error``) -- is raised as
+:class:`PortError` and never retried.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass
-from typing import Callable, Iterable, Mapping
+from typing import Callable, Iterable, Mapping, NamedTuple
 
 from jaxuvms.hardware import control_table as ct
 from jaxuvms.hardware.protocol import (BROADCAST_ID, HEADER, ChecksumError, DynamixelError,
@@ -30,10 +33,44 @@ from jaxuvms.hardware.protocol import (BROADCAST_ID, HEADER, ChecksumError, Dyna
                                        build_write, checksum, decode_packet, parse_status,
                                        status_expected)
 
+try:
+    import termios
+except ImportError:  # not POSIX: pyserial raises SerialException (an OSError) only
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (OSError,)
+else:
+    _PORT_ERRORS = (OSError, termios.error)  # termios.error is no OSError (tcflush on a dead pty)
+
 log = logging.getLogger(__name__)
 
 STATE_ADDRESS = ct.item("present_position").address  # 36: position, speed, load, voltage, temp
 _SRL_ADDRESS = ct.item("status_return_level").address
+
+
+class PortError(DynamixelError):
+    """The serial port itself failed (unplugged adapter, closed port, the pty's other end gone):
+    a ``serial.SerialException``, ``OSError`` or ``termios.error`` from a port call."""
+
+
+def _port_error(exc: BaseException) -> PortError:
+    kind = type(exc)
+    name = kind.__name__ if kind.__module__ in ("builtins", "serial.serialutil") else (
+        f"{kind.__module__}.{kind.__name__}")  # termios.error
+    args = exc.args  # OSError and termios.error carry (errno, text)
+    text = (f"{args[1]} (errno {args[0]})" if len(args) == 2 and isinstance(args[0], int)
+            else str(exc) or "no detail")
+    return PortError(f"the port failed: {name}: {text}")
+
+
+class TorqueOff(NamedTuple):
+    """Torque Enable read back from one servo after the shutdown broadcast."""
+
+    confirmed: bool
+    why: str = ""  # why it is not confirmed; when confirmed, error bits the status carried
+
+    def __str__(self) -> str:
+        if self.confirmed:
+            return "torque off confirmed" + (f" ({self.why})" if self.why else "")
+        return f"torque off NOT confirmed ({self.why})"
 
 
 @dataclass
@@ -163,17 +200,26 @@ class ServoBus:
                          packet=last.packet) from last
 
     def _send(self, packet: bytes) -> None:
-        self.port.reset_input_buffer()
-        self.port.write(packet)
+        try:
+            self.port.reset_input_buffer()
+            self.port.write(packet)
+        except _PORT_ERRORS as exc:
+            raise _port_error(exc) from exc
         self.stats.packets_sent += 1
         if self.echo:
-            echoed = self.port.read(len(packet))
+            echoed = self._read(len(packet))
             if echoed != packet:
                 raise ProtocolError(f"adapter echo {echoed.hex(' ').upper() or '(none)'} does not"
                                     f" match the packet sent {packet.hex(' ').upper()}; a bus "
                                     f"collision, or an adapter that does not echo "
                                     f"(use echo=False)", packet=echoed)
             self.stats.echoes += 1
+
+    def _read(self, size: int) -> bytes:
+        try:
+            return self.port.read(size)
+        except _PORT_ERRORS as exc:
+            raise _port_error(exc) from exc
 
     def _attempt(self, packet: bytes) -> Status:
         self._send(packet)
@@ -191,7 +237,7 @@ class ServoBus:
                 if self.clock() > deadline:
                     break
                 want = size - len(buf)
-                chunk = self.port.read(want)
+                chunk = self._read(want)
                 buf.extend(chunk)
                 received += len(chunk)
                 if len(chunk) < want:
@@ -286,29 +332,50 @@ class ServoBus:
         self.sync_write(addresses.pop(), {i: data for i, (_, data) in blocks.items()})
 
     def torque_off(self, servo_ids: Iterable[int] = (), *, repeats: int = 2) -> dict[int, bool]:
+        """:meth:`torque_off_checked`, as ``{id: confirmed off}``."""
+        return {i: check.confirmed
+                for i, check in self.torque_off_checked(servo_ids, repeats=repeats).items()}
+
+    def torque_off_checked(self, servo_ids: Iterable[int] = (), *,
+                           repeats: int = 2) -> dict[int, TorqueOff]:
         """Safe shutdown: turn torque off on every servo, even right after a failed or
-        interrupted transaction.
+        interrupted transaction, and say per servo whether it is confirmed.
 
         Flushes stale input, sends the broadcast ``WRITE(24, 0)`` (one packet, no status)
-        ``repeats`` times, then reads Torque Enable back from each of ``servo_ids``. Returns
-        ``{id: confirmed off}``; communication errors while confirming give False instead of
-        raising. Errors of the port itself (closed, unplugged) propagate.
+        ``repeats`` times, then reads Torque Enable back from each of ``servo_ids``. A status
+        that carries error bits (an overloaded or overheating servo) still holds the byte read,
+        so it confirms (the bits are named in ``why``). Never raises a :class:`DynamixelError`:
+        a servo that does not answer, answers corrupted, or sits behind a failed port
+        (:class:`PortError`) is reported NOT confirmed with the reason.
         """
-        packet = build_write(BROADCAST_ID, ct.item("torque_enable").address, b"\x00")
+        address = ct.item("torque_enable").address
+        packet = build_write(BROADCAST_ID, address, b"\x00")
         for _ in range(repeats):
             try:
                 self._send(packet)
-            except DynamixelError as exc:  # a bad echo must not stop the shutdown
+            except DynamixelError as exc:  # a bad echo or a dead port must not stop the rest
                 log.warning("torque-off broadcast: %s", exc)
-        confirmed = {}
+        checks = {}
         for servo_id in servo_ids:
+            note = ""
             try:
-                confirmed[servo_id] = self.read_items(servo_id, "torque_enable")[
-                    "torque_enable"] == 0
+                status = self.transaction(build_read(servo_id, address, 1))
+            except ServoError as exc:
+                if exc.flags & ErrorFlag.CHECKSUM or not exc.status.params:
+                    checks[servo_id] = TorqueOff(False, str(exc))
+                    continue
+                status, note = exc.status, f"servo reports {'|'.join(exc.names)}"
             except DynamixelError as exc:
-                log.warning("torque off on servo %d not confirmed: %s", servo_id, exc)
-                confirmed[servo_id] = False
-        return confirmed
+                checks[servo_id] = TorqueOff(False, str(exc))
+                continue
+            value = status.params[0]
+            checks[servo_id] = (TorqueOff(True, note) if value == 0 else
+                                TorqueOff(False, f"Torque Enable reads {value}"
+                                          + (f"; {note}" if note else "")))
+        for servo_id, check in checks.items():
+            if not check.confirmed:
+                log.info("servo %d: %s", servo_id, check)
+        return checks
 
     def _note_srl(self, servo_id: int, level: int) -> None:
         if servo_id == BROADCAST_ID:

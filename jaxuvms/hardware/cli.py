@@ -9,9 +9,14 @@ real time, and a run is deterministic. (Simulating the arm costs about 0.3-0.6 m
 1 ms tick here, so a real-time emulator on a pty could not keep up on a loaded machine.)
 
 Writes ``samples.csv`` (one row per cycle, flushed every cycle) and ``summary.json`` (ISE per
-joint, overruns, bus counters, torque-off confirmation) into ``--out``. Ctrl-C stops after the
-current transaction and turns torque off. Exit status 0 on a completed or interrupted run, 1 on
-a fault.
+joint, overruns, bus counters, torque-off confirmation per servo) into ``--out``, which is
+checked writable before the port is opened. ``--rate`` is bounded by the wire: a cycle's
+100 bytes (116 in torque mode) at 10 bits a byte allow at most 1000 Hz (862 Hz) at 1 Mbps,
+before any USB latency. Ctrl-C or SIGTERM stops after the current transaction and turns
+torque off; both are handled from the start, while the step compiles too (a background job
+started with SIGINT ignored included). Exit status 0 on a completed or interrupted run, 1 on
+a fault (a servo error, lost replies, the port failing, the log failing to write), 2 on bad
+usage (an option out of range, a port that cannot be opened, an unwritable ``--out``).
 """
 
 from __future__ import annotations
@@ -25,45 +30,11 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
+from jaxuvms.argtypes import UsageError, number, writable_folder
 from jaxuvms.hardware.protocol import MAX_ID
 
 MODES = ("open", "pid", "nn", "torque")  # == jaxuvms.control.bench.MODES (checked in tests)
-
-
-def _positive(unit: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number > 0 {unit}, got {text!r}")
-        if not value > 0 or not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"must be > 0 {unit}, got {text}")
-        return value
-    return parse
-
-
-def _servo_id(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"servo IDs are integers in 0..{MAX_ID}, got {text!r}")
-    if not 0 <= value <= MAX_ID:
-        raise argparse.ArgumentTypeError(f"servo ID must be in 0..{MAX_ID} (254 is broadcast),"
-                                         f" got {value}")
-    return value
-
-
-def _count(low: int, high: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer in {low}..{high}, got "
-                                             f"{text!r}")
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be in {low}..{high}, got {value}")
-        return value
-    return parse
+MAX_DURATION_S = 3600.0  # == jaxuvms.hardware.loop.MAX_DURATION_S (checked in tests)
 
 
 def _joint_ranges(values: list[float] | None, parser: argparse.ArgumentParser):
@@ -118,12 +89,14 @@ def _emulated_bus(rate_hz: float, baudrate: int, usb_latency_s: float, timeout_s
     return ServoBus(port, timeout_s=timeout_s, retries=retries, clock=port.clock), port
 
 
-def cmd_hardware(args) -> int:
+def cmd_hardware(args, stop: threading.Event) -> int:
+    """Run ``hardware`` with ``stop`` already wired to SIGINT/SIGTERM (:func:`_checked`)."""
+    out = writable_folder(args.out)
     import jax
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
     from jaxuvms.hardware.bus import ServoBus, open_serial
-    from jaxuvms.hardware.loop import LoopConfig, jitted_compensator, run_loop
+    from jaxuvms.hardware.loop import LoopConfig, jitted_compensator
 
     config = LoopConfig(mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                         servo_ids=tuple(args.ids), joint_range_rad=args.joint_range_rad,
@@ -131,40 +104,43 @@ def cmd_hardware(args) -> int:
     try:
         config.validate()
     except ValueError as exc:
-        print(f"jaxuvms hardware: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
     if args.emulate and tuple(args.ids) != (1, 2, 3, 4):
-        print("jaxuvms hardware: --emulate serves servo IDs 1 2 3 4; drop --ids",
-              file=sys.stderr)
-        return 2
-    controller = jitted_compensator(args.mode, args.rate)  # compile before touching the servos
-    stop = threading.Event()
-    with stop_on_signals(stop):
-        if args.emulate:
-            bus, port = _emulated_bus(args.rate, args.baudrate, args.emulate_usb_latency_ms * 1e-3,
-                                      args.timeout_ms * 1e-3, args.retries)
-            with bus:
-                summary = run_loop(bus, config, Path(args.out), controller=controller,
-                                   clock=port.clock, sleep=port.advance, stop=stop)
-        else:
-            try:
-                ser = open_serial(args.port, args.baudrate)
-            except OSError as exc:  # serial.SerialException is an OSError
-                print(f"jaxuvms hardware: cannot open {args.port}: {exc}", file=sys.stderr)
-                return 1
-            try:
-                with ServoBus(ser, timeout_s=args.timeout_ms * 1e-3, retries=args.retries) as bus:
-                    summary = run_loop(bus, config, Path(args.out), controller=controller,
-                                       stop=stop)
-            except OSError as exc:
-                print(f"jaxuvms hardware: the port failed during the run: {exc}; torque off "
-                      f"attempted, log and summary in {args.out}", file=sys.stderr)
-                return 1
-    _print_summary(summary, Path(args.out))
+        raise UsageError("--emulate serves servo IDs 1 2 3 4; drop --ids")
+    if args.emulate:
+        bus, port = _emulated_bus(args.rate, args.baudrate, args.emulate_usb_latency_ms * 1e-3,
+                                  args.timeout_ms * 1e-3, args.retries)
+        schedule = {"clock": port.clock, "sleep": port.advance}
+    else:
+        try:
+            ser = open_serial(args.port, args.baudrate)
+        except OSError as exc:  # serial.SerialException is an OSError
+            raise UsageError(f"--port: cannot open {args.port}: {exc}") from None
+        bus, schedule = ServoBus(ser, timeout_s=args.timeout_ms * 1e-3, retries=args.retries), {}
+    with bus:
+        print(f"hardware loop, mode {args.mode}: compiling the compensator step (Ctrl-C "
+              f"stops)", flush=True)
+        try:
+            controller = jitted_compensator(args.mode, args.rate)  # before touching the servos
+        except KeyboardInterrupt:  # a second Ctrl-C while compiling
+            print("hardware loop: interrupted while compiling; no servo was touched")
+            return 0
+        return run_and_report(bus, config, out, controller=controller, stop=stop, **schedule)
+
+
+def run_and_report(bus, config, out: Path, **run) -> int:
+    """:func:`~jaxuvms.hardware.loop.run_loop` on ``bus``, its outcome printed; the exit
+    status: 0 for a completed or interrupted run, 1 for a fault."""
+    from jaxuvms.hardware.loop import run_loop
+
+    summary = run_loop(bus, config, out, **run)
+    _print_summary(summary, Path(out))
     return 0 if summary["stop_reason"] in ("completed", "interrupted") else 1
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    """What the run did, and only what is true: the fault, torque off per servo, which files
+    were written (stderr for the fault and what was not confirmed or not written)."""
     ise = ", ".join(f"{x:.4g}" for x in summary["ise"])
     cycle = summary["cycle_s"]
     timing = (f"cycle median {1e3 * cycle['median']:.2f} ms, p99 {1e3 * cycle['p99']:.2f} ms"
@@ -174,11 +150,25 @@ def _print_summary(summary: dict, out: Path) -> None:
           f"rad^2 s; {summary['overruns']} overruns; {timing}; "
           f"retries {summary['bus_stats']['retries']}")
     if summary["fault"]:
-        print(f"  fault: {summary['fault']}")
+        print(f"jaxuvms hardware: fault: {summary['fault']}", file=sys.stderr)
     off = summary["torque_off"]
-    print(f"  torque off confirmed on {sum(off.values())}/{len(off)} servos"
-          + (f" ({summary['torque_off_error']})" if summary["torque_off_error"] else ""))
-    print(f"  wrote {out / 'samples.csv'} and {out / 'summary.json'}")
+    print(f"  torque off confirmed on {sum(off.values())}/{len(off)} servos")
+    for servo_id, detail in summary["torque_off_detail"].items():
+        print(f"  servo {servo_id}: {detail}", file=sys.stdout if off[servo_id] else sys.stderr)
+    csv_path = out / "samples.csv"
+    if not csv_path.exists():
+        print(f"jaxuvms hardware: no {csv_path} was written", file=sys.stderr)
+    elif summary["stop_reason"] == "log" or summary["log_error"]:
+        problem = f" ({summary['log_error']})" if summary["log_error"] else ""
+        print(f"jaxuvms hardware: {csv_path} holds the {summary['cycles']} samples logged "
+              f"before the log failed{problem}", file=sys.stderr)
+    else:
+        print(f"  wrote {csv_path} ({summary['cycles']} samples)")
+    if summary["summary_error"]:
+        print(f"jaxuvms hardware: {summary['summary_error']}; the summary is only what is "
+              f"printed here", file=sys.stderr)
+    else:
+        print(f"  wrote {out / 'summary.json'}")
 
 
 def add_hardware_parser(subparsers) -> None:
@@ -194,29 +184,33 @@ def add_hardware_parser(subparsers) -> None:
     p.add_argument("--mode", choices=MODES, default="nn",
                    help="compensator: open loop, PID on the input, neural network (5.8-5.15),"
                         " torque law (5.4-5.7); default nn")
-    p.add_argument("--duration", type=_positive("s"), default=20.0,
-                   help="seconds (default 20, the Chapter 5 trajectory)")
-    p.add_argument("--rate", type=_positive("Hz"), default=16.0,
-                   help="loop rate in Hz (default 16 as in the dissertation)")
-    p.add_argument("--ids", type=_servo_id, nargs=4, default=[1, 2, 3, 4],
+    p.add_argument("--duration", type=number(0, MAX_DURATION_S, low_open=True, unit="s"),
+                   default=20.0, help="seconds, at most one hour (default 20, the Chapter 5 "
+                                      "trajectory)")
+    p.add_argument("--rate", type=number(0, low_open=True, unit="Hz"), default=16.0,
+                   help="loop rate in Hz (default 16 as in the dissertation), at most what "
+                        "the wire carries: baud rate / (10 bits x 100 bytes a cycle, 116 in "
+                        "torque mode), 1000 Hz at 1 Mbps; USB latency lowers what holds")
+    p.add_argument("--ids", type=number(0, MAX_ID, integer=True), nargs=4, default=[1, 2, 3, 4],
                    metavar=("J1", "J2", "J3", "J4"), help="servo IDs of joints 1-4 (0..253)")
     p.add_argument("--out", default="runs/hardware", help="folder for samples.csv and "
                                                            "summary.json")
-    p.add_argument("--joint-range-deg", type=float, nargs="+", metavar="DEG",
+    p.add_argument("--joint-range-deg", type=number(unit="deg"), nargs="+", metavar="DEG",
                    help="software joint range, LO HI for all joints or LO HI per joint "
                         "(deg, 0 = 512 counts); goals are clipped into it and the CW/CCW "
                         "angle limits; default the full -150.15..149.85 deg")
-    p.add_argument("--baudrate", type=_count(7843, 1_000_000), default=1_000_000,
+    p.add_argument("--baudrate", type=number(7843, 1_000_000, integer=True, unit="bps"),
+                   default=1_000_000,
                    help="bus baud rate (default 1000000, the AX-12A default)")
-    p.add_argument("--timeout-ms", type=_positive("ms"), default=35.0,
+    p.add_argument("--timeout-ms", type=number(0, 1000, low_open=True, unit="ms"), default=35.0,
                    help="per-attempt status timeout (default 35 ms, safe with a 16 ms USB "
                         "latency timer; 5 ms suits a 1 ms timer)")
-    p.add_argument("--retries", type=_count(0, 10), default=1,
+    p.add_argument("--retries", type=number(0, 10, integer=True), default=1,
                    help="extra attempts per READ (default 1)")
-    p.add_argument("--max-failed-cycles", type=_count(0, 10_000), default=3,
+    p.add_argument("--max-failed-cycles", type=number(0, 10_000, integer=True), default=3,
                    help="consecutive cycles with a failed READ before the run stops "
                         "(default 3)")
-    p.add_argument("--emulate-usb-latency-ms", type=float, default=1.0,
+    p.add_argument("--emulate-usb-latency-ms", type=number(0, 1000, unit="ms"), default=1.0,
                    help="USB latency --emulate adds to each reply (default 1 ms)")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64",
                    help="precision of the compensator (default float64)")
@@ -225,10 +219,24 @@ def add_hardware_parser(subparsers) -> None:
 
 def _checked(parser: argparse.ArgumentParser):
     def run(args) -> int:
-        args.joint_range_rad = _joint_ranges(args.joint_range_deg, parser)
-        if not args.emulate_usb_latency_ms >= 0:
-            parser.error(f"argument --emulate-usb-latency-ms: must be >= 0 ms, got "
-                         f"{args.emulate_usb_latency_ms}")
-        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-        return cmd_hardware(args)
+        stop = threading.Event()
+        with stop_on_signals(stop):  # first: Ctrl-C and SIGTERM work while JAX loads and
+            args.joint_range_rad = _joint_ranges(args.joint_range_deg, parser)  # compiles
+            _check_rate(args, parser)
+            logging.basicConfig(level=logging.WARNING,
+                                format="%(levelname)s %(name)s: %(message)s")
+            return cmd_hardware(args, stop)
     return run
+
+
+def _check_rate(args, parser: argparse.ArgumentParser) -> None:
+    """``--rate`` at most :func:`~jaxuvms.hardware.loop.max_rate_hz` at ``--baudrate``: a
+    cycle's bytes must fit on the wire in one period."""
+    from jaxuvms.hardware.loop import cycle_bytes, max_rate_hz
+
+    limit = max_rate_hz(args.baudrate, args.mode)
+    if args.rate > limit:
+        parser.error(f"argument --rate: must be <= {limit:.4g} Hz at --baudrate "
+                     f"{args.baudrate} in mode {args.mode}, got {args.rate:g}: a cycle puts "
+                     f"{cycle_bytes(args.mode)} bytes on the wire (4 READs, their statuses, "
+                     f"one SYNC_WRITE) at 10 bits a byte, before any USB latency")

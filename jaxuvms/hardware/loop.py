@@ -26,16 +26,28 @@ Safety (``reference/dynamixel.md`` §5), in order:
   direction), and a measured position more than ``overtravel_rad`` outside the range STOPS
   the run;
 * faults stop the run: any error bit in a status (the bus raises at once), a non-finite
-  command, or more than ``max_failed_cycles`` consecutive cycles in which a READ still failed
+  command, more than ``max_failed_cycles`` consecutive cycles in which a READ still failed
   after the bus's retries (timeout, malformed status, or our instruction arriving corrupted;
-  such a servo's last sample is held and flagged ``stale``);
+  such a servo's last sample is held and flagged ``stale``), the port itself failing
+  (:class:`~jaxuvms.hardware.bus.PortError`: unplugged, closed), or the sample log failing to
+  write (a full disk);
 * Ctrl-C (a stop flag checked between transactions, never an exception inside serial I/O;
-  the CLI installs the handler, and a stop during the inter-cycle sleep acts at its end),
+  the CLI installs the handler, and a stop during the inter-cycle sleep acts at its end; a
+  stop set before start-up, e.g. while compiling, never sets up the servos),
   KeyboardInterrupt and any exception end the same way: broadcast torque off (twice), read
-  Torque Enable back from each servo, close the CSV (flushed every cycle) and write
-  ``summary.json``. Torque Limit is written only at start-up in the position modes, so an
-  alarm shutdown is never silently re-armed; in torque mode it is written every cycle, but a
-  status carrying the alarm's error bit stops the run before the next write.
+  Torque Enable back from each servo and report it per servo as confirmed or NOT confirmed
+  with the reason (a status with error bits still confirms it: an overloaded servo answers),
+  close the CSV (flushed every cycle; after a failed write it is cut after its last complete
+  row, so every sample logged before the fault stays readable) and write ``summary.json``
+  (whole or not at all; a summary left from an earlier run is removed at the start). Torque
+  Limit is written only at start-up in the position modes, so an alarm shutdown is never
+  silently re-armed; in torque mode it is written every cycle, but a status carrying the
+  alarm's error bit stops the run before the next write.
+
+Rate: a cycle puts :func:`cycle_bytes` on the wire (100 bytes in the position modes, 116 in
+torque mode, with load), 10 bits a byte, so no rate above :func:`max_rate_hz` (1000 Hz and
+862 Hz at 1 Mbps) can be kept even before USB latency and return delays, which lower the
+rate that holds much further (benchmarks/hardware_loop.md: ~51-57 Hz at 4 ms latency).
 
 ISE (5.21) on the hardware is ``sum_k e_k^2 / rate`` per joint over the logged cycles, with
 ``e_k = p_d,k - p_k`` (5.8) on the measured (quantised) positions, the same definition as
@@ -48,6 +60,7 @@ import csv
 import json
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -63,9 +76,10 @@ from jaxuvms.bench_sim import VARIANTS
 from jaxuvms.control.bench import (MODES, BenchCommand, BenchMeasurement, BenchReference,
                                    bench_reference, compensator)
 from jaxuvms.hardware import control_table as ct
-from jaxuvms.hardware.bus import ServoBus, ServoReading
-from jaxuvms.hardware.protocol import (MAX_ID, DynamixelError, ErrorFlag, ProtocolError,
-                                       ServoError, ServoTimeoutError, ValueRangeError)
+from jaxuvms.hardware.bus import STATE_ADDRESS, PortError, ServoBus, ServoReading, TorqueOff
+from jaxuvms.hardware.protocol import (MAX_ID, DynamixelError, ErrorFlag, Packet, ProtocolError,
+                                       ServoError, ServoTimeoutError, ValueRangeError,
+                                       build_read, build_sync_write)
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +88,8 @@ FULL_RANGE_RAD = (ct.position_to_rad(0), ct.position_to_rad(ct.POSITION_MAX))
 TORQUE_LIMIT_MAX = 1023
 CSV_NAME = "samples.csv"
 SUMMARY_NAME = "summary.json"
+MAX_DURATION_S = 3600.0  # one hour; the reference table and the log grow with the cycles
+BITS_PER_BYTE = 10  # start, 8 data bits, stop
 
 
 class LoopFault(DynamixelError):
@@ -104,9 +120,9 @@ class LoopConfig:
             raise ValueRangeError(f"mode = {self.mode!r} is unknown; allowed {', '.join(MODES)}")
         if not self.rate_hz > 0 or not math.isfinite(self.rate_hz):
             raise ValueRangeError(f"rate = {self.rate_hz} Hz is out of range; allowed > 0 Hz")
-        if not self.duration_s > 0 or not math.isfinite(self.duration_s):
-            raise ValueRangeError(f"duration = {self.duration_s} s is out of range; "
-                                  f"allowed > 0 s")
+        if not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ValueRangeError(f"duration = {self.duration_s:g} s is out of range; "
+                                  f"allowed (0, {MAX_DURATION_S:g}] s")
         if self.n_cycles < 1:
             raise ValueRangeError(f"duration = {self.duration_s} s at {self.rate_hz} Hz gives "
                                   f"no cycle; allowed >= 1 / rate = {1 / self.rate_hz:g} s")
@@ -137,6 +153,28 @@ class LoopConfig:
     def n_cycles(self) -> int:
         """Samples k = 0 .. n_cycles - 1 at ``rate_hz`` (the last sample at < ``duration_s``)."""
         return int(round(self.duration_s * self.rate_hz))
+
+
+def _sync_items(mode: str) -> tuple[str, ...]:
+    """The items of the loop's SYNC_WRITE (one contiguous block from Goal Position)."""
+    return (("goal_position", "moving_speed", "torque_limit") if mode == "torque"
+            else ("goal_position",))
+
+
+def cycle_bytes(mode: str, read_load: bool = True) -> int:
+    """Bytes on the wire in one cycle: per joint a READ at 36 and its status, then the
+    SYNC_WRITE (4 x (8 + 12) + 20 = 100 in the position modes, 4 x 20 + 36 = 116 in torque
+    mode, with load; 8 bytes fewer without)."""
+    length = 6 if read_load else 4
+    address, data = ct.encode_items(dict.fromkeys(_sync_items(mode), 0))
+    read = len(build_read(1, STATE_ADDRESS, length)) + len(Packet(1, 0, bytes(length)).encode())
+    return N_JOINTS * read + len(build_sync_write(address, {i: data for i in range(N_JOINTS)}))
+
+
+def max_rate_hz(baudrate: float, mode: str, read_load: bool = True) -> float:
+    """The rate at which one cycle's bytes alone fill the wire (10 bits a byte): no loop can
+    run faster, whatever the adapter; USB latency and return delays come on top."""
+    return baudrate / (BITS_PER_BYTE * cycle_bytes(mode, read_load))
 
 
 # --- the compensator, jitted and warmed up -----------------------------------------------------
@@ -510,8 +548,7 @@ class _Cycles:
         row += [value for values in columns for value in values]
         row += [delta["retries"], delta["timeouts"],
                 delta["checksum_errors"] + delta["protocol_errors"], delta["failures"]]
-        self.writer.writerow(row)
-        self.csv_file.flush()
+        _append(self.writer, self.csv_file, row, f"sample {k}")
         rec = self.record
         rec.cycles += 1
         rec.overruns += int(overrun)
@@ -524,6 +561,51 @@ class _Cycles:
             rec.stale[j] += int(stale[j])
 
 
+def _append(writer, csv_file, row: list, what: str) -> None:
+    """Write one CSV row and flush it; a failed write (full disk) stops the run."""
+    try:
+        writer.writerow(row)
+        csv_file.flush()
+    except OSError as exc:
+        raise LoopFault("log", f"cannot write {what} to {CSV_NAME}: "
+                               f"{exc.strerror or exc}") from exc
+
+
+def _close_log(csv_file, path: Path, failed: bool) -> str | None:
+    """Close the sample log; after a failed write cut it after its last complete row (which
+    needs no free space). Returns what went wrong, or None."""
+    error = None
+    if csv_file is not None:
+        try:
+            csv_file.close()
+        except OSError as exc:
+            failed, error = True, f"closing {CSV_NAME}: {exc.strerror or exc}"
+    if failed and path.is_file():  # not a device (/dev/full)
+        try:
+            with open(path, "rb+") as f:
+                size = f.seek(0, os.SEEK_END)
+                start = max(0, size - 65536)  # a row is ~1 kB
+                f.seek(start)
+                f.truncate(start + f.read().rfind(b"\n") + 1)
+        except OSError as exc:
+            error = f"cutting {CSV_NAME} after its last complete row: {exc.strerror or exc}"
+    return error
+
+
+def _write_summary(out: Path, summary: dict) -> str | None:
+    """Write ``summary.json`` whole (a temporary file renamed) or not at all; why not, or
+    None."""
+    partial = out / (SUMMARY_NAME + ".partial")
+    try:
+        with open(partial, "w") as f:
+            f.write(json.dumps(summary, indent=2) + "\n")
+        os.replace(partial, out / SUMMARY_NAME)
+    except OSError as exc:
+        partial.unlink(missing_ok=True)
+        return f"cannot write {SUMMARY_NAME}: {exc.strerror or exc}"
+    return None
+
+
 def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
              controller: JittedCompensator | None = None,
              clock: Callable[[], float] = time.monotonic,
@@ -533,14 +615,21 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
 
     ``controller`` defaults to ``jitted_compensator(config.mode, config.rate_hz)`` (compiled
     here, before the servos are touched). ``clock``/``sleep`` schedule the cycles
-    (``VirtualPort.clock`` / ``VirtualPort.advance`` on a virtual bus). Setting ``stop`` ends the run after the
-    current transaction. Returns the summary: faults, Ctrl-C (KeyboardInterrupt) and a stop
-    request are reported in it (``stop_reason``); any other exception is re-raised after the
-    same shutdown. The bus is left open (its owner closes it).
+    (``VirtualPort.clock`` / ``VirtualPort.advance`` on a virtual bus). Setting ``stop`` ends
+    the run after the current transaction (set before start-up, the servos are not set up).
+    Returns the summary: faults (``stop_reason``: ``startup``, ``servo_error``,
+    ``communication``, ``port``, ``log``, ``joint_limit``, ``command``), Ctrl-C
+    (KeyboardInterrupt) and a stop request (``interrupted``) are reported in it, with
+    ``torque_off`` (servo -> confirmed) and ``torque_off_detail`` (servo -> what was read
+    back, or why not); any other exception is re-raised after the same shutdown. In the
+    returned dict only, ``summary_error`` says why ``summary.json`` could not be written
+    (None when it was) and ``log_error`` what failed in closing the log. The bus is left open
+    (its owner closes it).
     """
     config.validate()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    (out / SUMMARY_NAME).unlink(missing_ok=True)  # never mistaken for this run's
     stop = stop if stop is not None else threading.Event()
     tic = time.perf_counter()
     controller = (controller if controller is not None
@@ -554,16 +643,20 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
     record = _Record()
     stats_at_start = bus.stats.as_dict()
     pending: BaseException | None = None
-    csv_file = open(out / CSV_NAME, "w", newline="")
+    csv_file = None
     try:
+        try:
+            csv_file = open(out / CSV_NAME, "w", newline="")
+        except OSError as exc:
+            raise LoopFault("log", f"cannot open {out / CSV_NAME}: {exc.strerror or exc}") from exc
         writer = csv.writer(csv_file)
-        writer.writerow(csv_columns(config.read_load))
-        csv_file.flush()
-        setup = prepare_servos(bus, config)
-        summary["servos"] = asdict(setup)
-        record.loop_stats_start = bus.stats.as_dict()
-        _Cycles(bus, config, controller, refs, setup, writer, csv_file, record, stop).run(
-            clock, sleep)
+        _append(writer, csv_file, csv_columns(config.read_load), "the header")
+        if not stop.is_set():
+            setup = prepare_servos(bus, config)
+            summary["servos"] = asdict(setup)
+            record.loop_stats_start = bus.stats.as_dict()
+            _Cycles(bus, config, controller, refs, setup, writer, csv_file, record, stop).run(
+                clock, sleep)
         summary["stop_reason"] = "interrupted" if stop.is_set() else "completed"
     except LoopFault as exc:
         summary["stop_reason"], summary["fault"] = exc.kind, str(exc)
@@ -572,6 +665,8 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
         summary["fault_flags"] = list(exc.names)
     except (ServoTimeoutError, ProtocolError) as exc:  # at start-up (the loop holds samples)
         summary["stop_reason"], summary["fault"] = "communication", str(exc)
+    except PortError as exc:
+        summary["stop_reason"], summary["fault"] = "port", str(exc)
     except KeyboardInterrupt:
         summary["stop_reason"] = "interrupted"
     except BaseException as exc:  # noqa: BLE001 -- shut down first, re-raise below
@@ -580,10 +675,13 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
     finally:
         loop_stats = (None if record.loop_stats_start is None
                       else _stats_since(bus, record.loop_stats_start))
-        summary["torque_off"], summary["torque_off_error"] = _torque_off(bus, config.servo_ids)
-        csv_file.close()
+        checks, summary["torque_off_error"] = _torque_off(bus, config.servo_ids)
+        summary["torque_off"] = {str(i): check.confirmed for i, check in checks.items()}
+        summary["torque_off_detail"] = {str(i): str(check) for i, check in checks.items()}
+        log_error = _close_log(csv_file, out / CSV_NAME, summary["stop_reason"] == "log")
         summary.update(_results(config, record, bus, stats_at_start, loop_stats))
-        (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
+        summary_error = _write_summary(out, summary)
+        summary.update(log_error=log_error, summary_error=summary_error)
     if pending is not None:
         raise pending
     return summary
@@ -593,15 +691,16 @@ def _stats_since(bus: ServoBus, before: dict[str, int]) -> dict[str, int]:
     return {name: value - before[name] for name, value in bus.stats.as_dict().items()}
 
 
-def _torque_off(bus: ServoBus, servo_ids) -> tuple[dict[str, bool], str | None]:
-    """Torque off on every servo; never raises (a dead port, or a second Ctrl-C while it
-    runs, is reported instead, so the log and summary are still written)."""
+def _torque_off(bus: ServoBus, servo_ids) -> tuple[dict[int, TorqueOff], str | None]:
+    """Torque off on every servo, checked per servo; never raises (a second Ctrl-C while it
+    runs, or any other exception, is reported instead, so the log and summary are still
+    written)."""
     try:
-        confirmed = bus.torque_off(servo_ids)
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 -- the port itself failed
+        return bus.torque_off_checked(servo_ids), None
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 -- report, then go on
         log.error("torque off failed: %r", exc)
-        return {str(i): False for i in servo_ids}, f"{type(exc).__name__}: {exc}"
-    return {str(i): ok for i, ok in confirmed.items()}, None
+        why = f"the shutdown was cut short: {type(exc).__name__}: {exc}"
+        return {i: TorqueOff(False, why) for i in servo_ids}, f"{type(exc).__name__}: {exc}"
 
 
 def _percentiles(values: Sequence[float]) -> dict[str, float] | None:

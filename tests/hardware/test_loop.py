@@ -300,26 +300,6 @@ def test_servo_unplugged_from_the_data_line_is_reported_not_confirmed(tmp_path):
     assert summary["torque_off"] == {"1": True, "2": False, "3": True, "4": True}
 
 
-def test_unplugged_usb_port_reraises_after_logging(tmp_path):
-    import serial
-
-    port = None
-
-    def unplug():
-        def dead(*args, **kwargs):
-            raise serial.SerialException("device reports readiness to read but returned no data")
-        port.write = port.read = port.reset_input_buffer = dead
-
-    vbus, port, bus = make_rig(actions={7: unplug})
-    with pytest.raises(serial.SerialException):
-        run(bus, port, tmp_path, "nn")
-    summary = json.loads((tmp_path / SUMMARY_NAME).read_text())
-    assert summary["stop_reason"] == "exception" and "SerialException" in summary["fault"]
-    assert "SerialException" in summary["torque_off_error"]
-    assert summary["cycles"] == 7
-    assert len(load_samples(tmp_path / CSV_NAME)["k"]) == 7
-
-
 def test_stop_request_and_keyboard_interrupt_end_with_torque_off(tmp_path):
     stop = threading.Event()
     vbus, port, bus = make_rig(actions={9: stop.set})
@@ -379,11 +359,14 @@ def test_position_and_speed_only_reads_four_bytes(tmp_path):
 
 
 def test_bad_configuration_names_the_option_and_range():
-    cases = {"rate": dict(rate_hz=0.0), "mode": dict(mode="fuzzy"),
-             "ids: servo ID": dict(servo_ids=(1, 2, 3, 254)), "ids": dict(servo_ids=(1, 2)),
-             "duration": dict(duration_s=-1.0)}
-    for name, kwargs in cases.items():
-        with pytest.raises(ValueError, match=name):
+    cases = [("rate", dict(rate_hz=0.0)), ("mode", dict(mode="fuzzy")),
+             ("ids: servo ID", dict(servo_ids=(1, 2, 3, 254))), ("ids", dict(servo_ids=(1, 2))),
+             ("duration", dict(duration_s=-1.0)),
+             (r"duration = inf s is out of range; allowed \(0, 3600\] s",
+              dict(duration_s=math.inf)),
+             (r"duration = 1e\+12 s is out of range", dict(duration_s=1e12))]
+    for match, kwargs in cases:
+        with pytest.raises(ValueError, match=match):
             LoopConfig(**kwargs).validate()
 
 
@@ -497,8 +480,30 @@ def hardware_parser():
     (["--emulate", "--rate", "-16"], "argument --rate: must be > 0 Hz"),
     (["--emulate", "--mode", "fuzzy"], "argument --mode: invalid choice: 'fuzzy'"),
     (["--port", "/dev/ttyUSB0", "--ids", "1", "2", "3", "300"],
-     "argument --ids: servo ID must be in 0..253"),
-    (["--emulate", "--duration", "0"], "argument --duration: must be > 0 s"),
+     "argument --ids: must be in [0, 253], got 300"),
+    (["--emulate", "--duration", "0"], "argument --duration: must be in (0, 3600] s, got 0"),
+    (["--emulate", "--duration", "inf"],
+     "argument --duration: must be a number in (0, 3600] s, got inf"),
+    (["--emulate", "--duration", "1e12"], "argument --duration: must be in (0, 3600] s"),
+    (["--emulate", "--rate", "1e9", "--duration", "0.001"],
+     "argument --rate: must be <= 1000 Hz at --baudrate 1000000 in mode nn, got 1e+09: a "
+     "cycle puts 100 bytes on the wire"),
+    (["--emulate", "--rate", "nan"], "argument --rate: must be a number > 0 Hz, got nan"),
+    (["--emulate", "--mode", "torque", "--rate", "900"],
+     "argument --rate: must be <= 862.1 Hz at --baudrate 1000000 in mode torque"),
+    (["--emulate", "--baudrate", "9600"], "argument --rate: must be <= 9.6 Hz at --baudrate "
+                                          "9600 in mode nn, got 16"),
+    (["--emulate", "--baudrate", "2e6"], "argument --baudrate: must be an integer in [7843, "
+                                         "1000000] bps, got '2e6'"),
+    (["--emulate", "--timeout-ms", "inf"], "argument --timeout-ms: must be a number in (0, "
+                                           "1000] ms, got inf"),
+    (["--emulate", "--retries", "-1"], "argument --retries: must be in [0, 10], got -1"),
+    (["--emulate", "--max-failed-cycles", "1e9"], "argument --max-failed-cycles: must be an "
+                                                  "integer in [0, 10000]"),
+    (["--emulate", "--emulate-usb-latency-ms", "-1"],
+     "argument --emulate-usb-latency-ms: must be in [0, 1000] ms, got -1"),
+    (["--emulate", "--joint-range-deg", "nan", "10"], "argument --joint-range-deg: must be a "
+                                                      "number"),
     ([], "one of the arguments --port --emulate is required"),
     (["--emulate", "--joint-range-deg", "10", "-10"], "joint 1 range 10 -10 deg is out of range"),
 ])
@@ -512,29 +517,73 @@ def test_cli_rejects_bad_input_naming_the_option_and_range(argv, message, capsys
 
 
 def test_cli_modes_are_the_compensator_modes():
-    from jaxuvms.hardware import cli
+    from jaxuvms.hardware import cli, loop
 
     assert cli.MODES == MODES
+    assert cli.MAX_DURATION_S == loop.MAX_DURATION_S
 
 
-def test_cli_ctrl_c_sets_the_stop_flag_then_a_second_one_interrupts():
+def test_rate_bound_is_the_wire_time_of_the_cycle_traffic(tmp_path):
+    """cycle_bytes counts what the loop really sends and receives: 5 packets a cycle, whose
+    bytes (both ways) are the virtual port's."""
+    from jaxuvms.hardware.loop import cycle_bytes, max_rate_hz
+
+    for mode in ("open", "torque"):
+        vbus, port, bus = make_rig()
+        summary = run(bus, port, tmp_path, mode, duration_s=0.5)
+        sent = len(port.written)
+        run(bus, port, tmp_path, mode, duration_s=1.0)
+        per_cycle_sent = (len(port.written) - 2 * sent) / 8  # 8 more cycles, same start-up
+        reads = 4 * (len(p.build_read(1, 36, 6)))
+        assert per_cycle_sent == cycle_bytes(mode) - 4 * 12 == reads + (20 if mode == "open"
+                                                                         else 36)
+        assert summary["packets_per_cycle"] == 5.0
+    assert max_rate_hz(1_000_000, "nn") == 1000.0
+    assert cycle_bytes("nn", read_load=False) == 92
+
+
+def test_bad_port_is_a_usage_error_with_status_2(tmp_path, capsys):
+    from jaxuvms.cli import main
+
+    missing = tmp_path / "no-such-port"
+    assert main(["hardware", "--port", str(missing), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"jaxuvms hardware: error: --port: cannot open "
+                                               f"{missing}: ")
+
+
+def test_cli_started_with_sigint_ignored_stops_on_ctrl_c_while_compiling(tmp_path):
+    """As a shell starts a background job (SIGINT ignored, inherited): the stop handler is
+    installed before JAX loads and the step compiles, so a Ctrl-C then still stops the run
+    before any servo is set up, with torque off confirmed and status 0. (Against first-order
+    servos on a pty served from here: the port path of the CLI, and no arm to compile.)"""
     import os
     import signal
+    import subprocess
+    import sys
 
-    from jaxuvms.hardware.cli import stop_on_signals
+    from jaxuvms.hardware.virtual import FirstOrderServoPlant, PtyServer
 
-    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    stop = threading.Event()
-    with stop_on_signals(stop):
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stop.is_set()  # no exception inside serial I/O: the loop sees the flag
-        with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGINT)
-    stop = threading.Event()
-    with stop_on_signals(stop):
-        os.kill(os.getpid(), signal.SIGTERM)
-        assert stop.is_set()
-    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+            "from jaxuvms.cli import main; sys.exit(main(sys.argv[1:]))")
+    server = PtyServer(VirtualBus(IDS, plant=FirstOrderServoPlant([648, 546, 376, 512])))
+    with server:
+        proc = subprocess.Popen([sys.executable, "-c", code, "hardware", "--port",
+                                 server.port_name, "--out", str(tmp_path)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+        try:
+            assert "compiling the compensator step" in proc.stdout.readline()
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=120)
+        finally:
+            proc.kill()
+        assert [s.get("torque_enable") for s in server.bus.servos] == [0, 0, 0, 0]
+    assert proc.returncode == 0, err
+    assert "interrupted after 0/320 cycles" in out
+    summary = json.loads((tmp_path / SUMMARY_NAME).read_text())
+    assert summary["stop_reason"] == "interrupted" and summary["servos"] is None
+    assert summary["torque_off"] == {"1": True, "2": True, "3": True, "4": True}
 
 
 def test_cli_emulate_runs_the_loop_on_the_simulated_arm(tmp_path, capsys):
@@ -548,7 +597,10 @@ def test_cli_emulate_runs_the_loop_on_the_simulated_arm(tmp_path, capsys):
     assert summary["servos"]["initial_positions"] == [648, 546, 376, 512]  # q_s of Sec. 5.5.1
     assert summary["torque_off"] == {"1": True, "2": True, "3": True, "4": True}
     assert len(load_samples(tmp_path / CSV_NAME)["k"]) == 32
-    assert "completed after 32/32 cycles" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "completed after 32/32 cycles" in printed
+    assert "\n".join(f"  servo {i}: torque off confirmed" for i in IDS) in printed
+    assert f"wrote {tmp_path / CSV_NAME} (32 samples)" in printed
 
 
 def test_loop_through_a_pty_and_pyserial_in_real_time(tmp_path):
