@@ -81,6 +81,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.argtypes import number, writable_folder
 from jaxuvms.control import ALL_CONTROLLERS, MISMATCHES, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
@@ -97,6 +98,10 @@ from jaxuvms.uncertainty import (
 FORMAT = "jaxuvms-sweep/1"
 MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step")
 METHODS = ("rk4", "euler")
+MAX_CHUNK = 1 << 20  # members per compiled batch
+MAX_WORKERS = 64  # host threads running chunks at once
+MAX_DURATION = 3600.0  # s of a task (the longest built-in one is 30 s)
+MAX_STEPS = 10_000_000  # steps of one member (duration / dt): 10 000 s at 1 kHz
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,10 @@ class SweepConfig:
                 and duration > 0, "> 0 s and finite")
         require("dt", isinstance(self.dt, (int, float)) and 0 < self.dt <= task.max_dt,
                 f"in (0, {task.max_dt:g}] s (the {task.name} task's max_dt)")
-        require("chunk", is_int(self.chunk) and 1 <= self.chunk <= 1 << 20,
+        if duration / self.dt > MAX_STEPS + 0.5:
+            raise ValueError(f"duration: must be at most {MAX_STEPS} steps of dt = {self.dt:g} "
+                             f"s, i.e. <= {MAX_STEPS * self.dt:g} s, got {duration:g} s")
+        require("chunk", is_int(self.chunk) and 1 <= self.chunk <= MAX_CHUNK,
                 "an integer in [1, 2^20]")
         require("dtype", self.dtype in ("float32", "float64"), "'float32' or 'float64'")
         require("method", self.method in METHODS, f"one of {METHODS}")
@@ -404,8 +412,9 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         raise ValueError(f"max_chunks: must be an integer >= 0, got {max_chunks!r}")
     if resume and out is None:
         raise ValueError("resume: needs an output folder (out)")
-    if not (isinstance(workers, int) and not isinstance(workers, bool) and 1 <= workers <= 64):
-        raise ValueError(f"workers: must be an integer in [1, 64], got {workers!r}")
+    if not (isinstance(workers, int) and not isinstance(workers, bool)
+            and 1 <= workers <= MAX_WORKERS):
+        raise ValueError(f"workers: must be an integer in [1, {MAX_WORKERS}], got {workers!r}")
     multihost = process_index is None and process_count is None and jax.process_count() > 1
     if process_index is None and process_count is None:
         process_index, process_count = jax.process_index(), jax.process_count()
@@ -559,10 +568,13 @@ def add_sweep_parser(sub):
     p.add_argument("--task", choices=tuple(TASKS), default=SweepConfig.task,
                    help="joint (Sec. 3.4.2), triangle (Sec. 4.2.4) or force (Sec. 4.3.3); "
                         "default %(default)s")
-    p.add_argument("--out", default="runs/sweep", help="output folder (chunks, manifest, report)")
-    p.add_argument("--members", type=int, default=SweepConfig.members,
+    p.add_argument("--out", default="runs/sweep",
+                   help="output folder (chunks, manifest, report), checked writable before any "
+                        "work; a run that saves no chunk leaves it as it was")
+    p.add_argument("--members", type=number(1, MAX_INDEX, integer=True),
+                   default=SweepConfig.members,
                    help="ensemble size (default %(default)s)")
-    p.add_argument("--first-index", type=int, default=0,
+    p.add_argument("--first-index", type=number(0, MAX_INDEX - 1, integer=True), default=0,
                    help="index of the first member (e.g. 1000000 for a held-out ensemble)")
     p.add_argument("--controller", nargs="+", choices=tuple(ALL_CONTROLLERS), default=None,
                    help="controllers to sweep, taken by the task (default: the task's "
@@ -574,26 +586,30 @@ def add_sweep_parser(sub):
                         "7), 'matched' Tables 3.1-3.2 without current")
     p.add_argument("--spec", type=Path, default=None,
                    help="uncertainty spec (TOML); default: the built-in default_spec()")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--seed", type=number(0, 2**63 - 1, integer=True), default=None,
                    help="override the spec's sampling seed")
     p.add_argument("--sampler", choices=("sobol", "lhs", "random"), default=None,
                    help="override the spec's sampling method")
-    p.add_argument("--duration", type=float, default=None,
-                   help="seconds of the task (default: the task's; "
+    p.add_argument("--duration", type=number(0, MAX_DURATION, low_open=True, unit="s"),
+                   default=None,
+                   help=f"seconds of the task, at most {MAX_DURATION:g} (default: the task's; "
                         + ", ".join(f"{t.name} {t.duration:g}" for t in TASKS.values()) + ")")
-    p.add_argument("--dt", type=float, default=SweepConfig.dt,
+    p.add_argument("--dt", type=number(0, max(t.max_dt for t in TASKS.values()),
+                                       low_open=True, unit="s"), default=SweepConfig.dt,
                    help="step in seconds (at most the task's max_dt: "
                         + ", ".join(f"{t.name} {t.max_dt:g}" for t in TASKS.values()) + ")")
-    p.add_argument("--chunk", type=int, default=SweepConfig.chunk,
+    p.add_argument("--chunk", type=number(1, MAX_CHUNK, integer=True),
+                   default=SweepConfig.chunk,
                    help="members per compiled batch (default %(default)s)")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     p.add_argument("--gains", type=Path, default=None,
                    help="gains file (jaxuvms-gains/1 JSON) for the controllers it names")
     p.add_argument("--resume", action="store_true",
-                   help="continue the sweep in --out (its manifest must match)")
-    p.add_argument("--max-chunks", type=int, default=None,
+                   help="continue the sweep in --out (its manifest must match); damaged chunk "
+                        "files are named and recomputed")
+    p.add_argument("--max-chunks", type=number(0, MAX_INDEX, integer=True), default=None,
                    help="stop after this many new chunks (continue later with --resume)")
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--workers", type=number(1, MAX_WORKERS, integer=True), default=1,
                    help="chunks run at once on this many threads after the first (default "
                         "%(default)s; 2 on a 2-core CPU with --chunk 512 or more)")
     p.set_defaults(func=cmd_sweep)
@@ -606,6 +622,8 @@ def cmd_sweep(args) -> int:
     jax.config.update("jax_enable_x64", args.dtype == "float64")
     from jaxuvms.sweep_report import summarize, summary_lines, write_sweep_report
 
+    out = Path(args.out)
+    created = not out.exists()
     try:
         spec = default_spec() if args.spec is None else UncertaintySpec.from_toml(args.spec)
         if args.seed is not None or args.sampler is not None:
@@ -614,9 +632,8 @@ def cmd_sweep(args) -> int:
         config = SweepConfig(controllers=None if args.controller is None else
                              tuple(args.controller), members=args.members,
                              first_index=args.first_index, duration=args.duration, dt=args.dt,
-                             chunk=min(args.chunk, args.members) if args.chunk >= 1
-                             else args.chunk, dtype=args.dtype, task=args.task,
-                             nominal=args.nominal).validate()
+                             chunk=min(args.chunk, args.members), dtype=args.dtype,
+                             task=args.task, nominal=args.nominal).validate()
         gains = None
         if args.gains is not None:
             from jaxuvms.gains import load_gains
@@ -626,11 +643,15 @@ def cmd_sweep(args) -> int:
             if not gains:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
                                  f"swept controllers {list(config.controllers)}")
-        result = run_sweep(config, spec, gains, out=args.out, resume=args.resume,
+        writable_folder(out)  # before any work: a folder that cannot take the chunks fails now
+        result = run_sweep(config, spec, gains, out=out, resume=args.resume,
                            max_chunks=args.max_chunks, workers=args.workers)
     except (ValueError, OSError) as exc:
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2
+    finally:  # a run that saved nothing leaves no folder it created (run_sweep's promise)
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
     if not result["complete"]:
         why = ("stopped by --max-chunks" if args.max_chunks is not None else
                f"process {jax.process_index()} of {jax.process_count()} wrote its chunks; "

@@ -136,6 +136,8 @@ class Factor:
             if len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) >= length:
                 bad("index", f"must be {allowed}, got {self.index!r}")
             object.__setattr__(self, "index", idx)
+        if self.std < 0:
+            bad("std", f"must be >= 0 (a standard deviation), got {self.std}")
         if self.distribution == "uniform":
             for field in ("low", "high"):
                 if not math.isfinite(getattr(self, field)):

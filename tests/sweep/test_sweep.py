@@ -211,7 +211,7 @@ def test_cli_sweep_writes_the_report(tmp_path, batch8):
     (["--task", "force", "--controller", "TS"], "controllers: the force task takes"),
     (["--task", "triangle", "--dt", "0.005"], "dt: must be in (0, 0.002]"),
     (["--task", "plane"], "invalid choice"),
-    (["--workers", "0"], "workers: must be an integer in [1, 64]"),
+    (["--workers", "0"], "argument --workers: must be in [1, 64], got 0"),
 ])
 def test_cli_sweep_rejects_bad_arguments(tmp_path, argv, message):
     proc = subprocess.run([sys.executable, "-m", "jaxuvms", "sweep", "--out",
