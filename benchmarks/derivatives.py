@@ -21,35 +21,31 @@ Reported per strategy and batch: microseconds per member-evaluation forward and 
 their ratio, and the compile time of each. Then, for the --loop-batches, the closed loop whose
 gradient tuning takes (``closed_loop.measure_reverse``: DL_SMOOTH, 100 steps, decimation 10,
 checkpointed, d mean total ISE / d gains) with the library's rules. Results go to --out
-(default benchmarks/results/derivatives.json), rewritten after every measurement.
+(default benchmarks/results/derivatives.json) with the command as run and the machine
+(``harness.machine``), rewritten after every measurement.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import sys
 import time
 
+import harness
+import jax
 import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 from closed_loop import measure_reverse  # noqa: E402
 from jaxuvms.control import nominal_model, scenario_plant  # noqa: E402
+# ``nominal._torque`` is private: the "scalar" strategy times JAX's own reverse mode through
+# the scalar form beneath the public ``nominal_torque``'s derivative rule (no public path)
 from jaxuvms.dynamics import dynamics, nominal, recursive  # noqa: E402
 from jaxuvms.dynamics.spatial import cholesky_solve  # noqa: E402
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 REPEATS = 20  # evaluations per scan
 
 
@@ -137,12 +133,9 @@ def measure(case, batch, rounds=7, seed=0):
             compiled[strategy, name] = f.lower(*args).compile()
             out[strategy][f"{name}_compile_s"] = time.perf_counter() - start
             jax.block_until_ready(compiled[strategy, name](*args))
-    best = {key: np.inf for key in compiled}
-    for _ in range(rounds):
-        for key, f in compiled.items():
-            start = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            best[key] = min(best[key], time.perf_counter() - start)
+    best = harness.interleaved({key: lambda f=f: jax.block_until_ready(f(*args))
+                                for key, f in compiled.items()}, rounds,
+                               warmup_calls=0)["best_s"]  # each ran once after its compile
     for (strategy, name), seconds in best.items():
         out[strategy][f"{name}_us"] = 1e6 * seconds / (batch * REPEATS)
     for r in out.values():
@@ -158,38 +151,24 @@ def main(argv=None):
                     help="batches of the closed-loop gradient")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "derivatives.json"))
     args = ap.parse_args(argv)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    results = {"meta": {"command": " ".join(["python", "benchmarks/derivatives.py"]
-                                             + (argv if argv is not None else sys.argv[1:])),
-                        "date": time.strftime("%Y-%m-%d %H:%M:%S"), "jax": jax.__version__,
-                        "cpu": platform.processor(), "cpus": os.cpu_count(),
-                        "load_average_start": os.getloadavg()},
-               "runs": [], "closed_loop": []}
-
-    def write():
-        with open(args.out + ".tmp", "w") as f:
-            json.dump(results, f, indent=1)
-        os.replace(args.out + ".tmp", args.out)
+    results = harness.Results(args.out, __file__, argv, runs=[], closed_loop=[])
+    print("[machine]", harness.describe(results["machine"]), flush=True)
 
     for batch in args.batches:
         for case in CASES:
             for r in measure(case, batch):
-                results["runs"].append(r)
-                write()
+                results.add("runs", r)
                 print(f"{case:16s} {r['strategy']:11s} B={batch:4d}: forward "
                       f"{r['forward_us']:7.2f} us, gradient {r['gradient_us']:7.2f} us "
                       f"({r['gradient_over_forward']:5.1f}x); compile "
                       f"{r['forward_compile_s']:.1f} / {r['gradient_compile_s']:.1f} s", flush=True)
     for batch in args.loop_batches:
         r = measure_reverse(batch, 100, 10, True)
-        results["closed_loop"].append(r)
-        write()
+        results.add("closed_loop", r)
         print(f"closed loop DL_SMOOTH B={batch:4d} T=100 checkpointed: forward "
               f"{r['forward_s']:.3f} s, gradient {r['gradient_s']:.3f} s "
               f"({r['gradient_over_forward']:.1f}x); compile {r['forward_compile_s']:.0f} / "
               f"{r['gradient_compile_s']:.0f} s", flush=True)
-    results["meta"]["load_average_end"] = os.getloadavg()
-    write()
     return 0
 
 

@@ -21,7 +21,8 @@ members of the default uncertainty spec. The timing part uses ``jaxuvms.tune.obj
 2. Forward and gradient wall time at one grid point (the conversion factor ``jaxuvms tune``
    measures to count a gradient in forward-rollout equivalents).
 
-Results go to --out (default benchmarks/results/tuning.json), rewritten after every point.
+Results go to --out (default benchmarks/results/tuning.json), with the command as run and the
+machine (``harness.machine``), rewritten after every point.
 """
 
 from __future__ import annotations
@@ -29,33 +30,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import sys
 import time
 
+import harness
+import jax
 import numpy as np
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 from jaxuvms import tune  # noqa: E402
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 MIB = 2**20
 TARGET_BYTES = 2 * 2**30
-
-
-def _write(path, results):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, path)
 
 
 class _Ensemble:
@@ -153,33 +141,31 @@ def main(argv=None):
                     help="keep the grid points already in --out (same controller) and measure "
                          "only the missing ones")
     args = ap.parse_args(argv)
-    results = {"meta": {"command": " ".join(["python", "benchmarks/tuning.py"] + sys.argv[1:]),
-                        "jax": jax.__version__, "backend": jax.default_backend(),
-                        "platform": platform.platform(), "cpus": os.cpu_count(),
-                        "load_average_start": os.getloadavg(),
-                        "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())},
-               "memory": []}
-    # three checkpointed points determine the three coefficients (T and B varied at fixed D);
-    # two plain points the slope without checkpointing. Each compile takes 2-18 min here.
-    grid = [(8, 1000, 50, True), (8, 4000, 50, True), (32, 1000, 50, True),
-            (8, 500, 50, False), (8, 1000, 50, False)]
-    done = {}
+    done, old = {}, None
     if (args.resume or args.fit_only) and os.path.exists(args.out):
         with open(args.out) as f:
             old = json.load(f)
         done = {(p["members"], p["n_steps"], p["decimation"], p["checkpoint"]): p
                 for p in old.get("memory", []) if p["controller"] == args.controller}
+    results = harness.Results(args.out, __file__, argv, memory=[])
+    if done:  # the kept points' run: its command and machine (older files: "meta")
+        results["kept_points_from"] = {key: old[key] for key in ("command", "machine", "meta")
+                                       if key in old}
+    print("[machine]", harness.describe(results["machine"]), flush=True)
+    # three checkpointed points determine the three coefficients (T and B varied at fixed D);
+    # two plain points the slope without checkpointing. Each compile takes 2-18 min here.
+    grid = [(8, 1000, 50, True), (8, 4000, 50, True), (32, 1000, 50, True),
+            (8, 500, 50, False), (8, 1000, 50, False)]
     for b, t, d, ck in grid:
         if (b, t, d, ck) in done:
-            results["memory"].append(done[(b, t, d, ck)])
+            results["memory"].append(done[(b, t, d, ck)])  # saved with the next point
             continue
         if args.fit_only:
             continue
         r = gradient_memory(args.controller, b, t, d, ck)
-        results["memory"].append(r)
+        results.add("memory", r)
         print(f"[memory] B={b} T={t} D={d} checkpoint={ck}: temp {r['temp_bytes'] / MIB:.2f} "
               f"MiB (compile {r['compile_s']:.0f} s)", flush=True)
-        _write(args.out, results)
     ck_points = [p for p in results["memory"] if p["checkpoint"]]
     per_sample = carry_bytes(args.controller)
     coef, resid = fit_checkpointed(ck_points, per_sample)
@@ -204,15 +190,11 @@ def main(argv=None):
                  / (plain[-1]["members"] * (plain[-1]["n_steps"] - plain[0]["n_steps"])))
         fit["unchecked_bytes_per_member_step"] = float(slope)
         fit["extrapolated_256x20000_unchecked_gib"] = float(slope * 256 * 20000 / 2**30)
-    results["fit"] = fit
-    print("[fit]", json.dumps(results["fit"], indent=1), flush=True)
-    _write(args.out, results)
+    results.add("fit", fit)
+    print("[fit]", json.dumps(fit, indent=1), flush=True)
     if not args.no_timing and not args.fit_only:
-        r = timing(args.controller, 8, 2.0, 100)
-        results["timing"] = r
-        print(f"[timing] {r}", flush=True)
-    results["meta"]["load_average_end"] = os.getloadavg()
-    _write(args.out, results)
+        results.add("timing", timing(args.controller, 8, 2.0, 100))
+        print(f"[timing] {results['timing']}", flush=True)
 
 
 if __name__ == "__main__":

@@ -199,3 +199,14 @@ def test_closed_loop_yardstick_rounds_on_the_harness(monkeypatch):
     assert sum(out["rounds_won"].values()) >= 3
     assert 0 <= out["dl_2_thread_over_mujoco_2_thread"]["rounds_faster"] <= 3
     assert out["compile_s"] == {"dl_1_thread": 0.5, "dl_2_thread": 0.5}
+
+
+def test_derivatives_rounds_on_the_harness(monkeypatch):
+    """derivatives.measure's interleaved rounds, on a cheap stand-in strategy."""
+    dv = _bench_module("derivatives", monkeypatch)
+    monkeypatch.setattr(dv, "REPEATS", 2)
+    monkeypatch.setitem(dv.CASES, "nominal_torque", {"square": lambda p, z, x, y, a: z * z + a})
+    [row] = dv.measure("nominal_torque", 2, rounds=2)
+    assert row["strategy"] == "square" and row["rounds"] == 2
+    assert row["forward_us"] > 0 and row["gradient_us"] > 0
+    assert row["gradient_over_forward"] == row["gradient_us"] / row["forward_us"]
