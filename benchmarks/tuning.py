@@ -141,26 +141,26 @@ def main(argv=None):
                     help="keep the grid points already in --out (same controller) and measure "
                          "only the missing ones")
     args = ap.parse_args(argv)
+    # three checkpointed points determine the three coefficients (T and B varied at fixed D);
+    # two plain points the slope without checkpointing. Each compile takes 2-18 min here.
+    grid = [(8, 1000, 50, True), (8, 4000, 50, True), (32, 1000, 50, True),
+            (8, 500, 50, False), (8, 1000, 50, False)]
     done, old = {}, None
     if (args.resume or args.fit_only) and os.path.exists(args.out):
         with open(args.out) as f:
             old = json.load(f)
         done = {(p["members"], p["n_steps"], p["decimation"], p["checkpoint"]): p
                 for p in old.get("memory", []) if p["controller"] == args.controller}
-    results = harness.Results(args.out, __file__, argv, memory=[])
+    # the kept points go into the first write: an interrupted resume loses none of them
+    results = harness.Results(args.out, __file__, argv,
+                              memory=[done[point] for point in grid if point in done])
     if done:  # the kept points' run: its command and machine (older files: "meta")
         results["kept_points_from"] = {key: old[key] for key in ("command", "machine", "meta")
                                        if key in old}
+        results.save()
     print("[machine]", harness.describe(results["machine"]), flush=True)
-    # three checkpointed points determine the three coefficients (T and B varied at fixed D);
-    # two plain points the slope without checkpointing. Each compile takes 2-18 min here.
-    grid = [(8, 1000, 50, True), (8, 4000, 50, True), (32, 1000, 50, True),
-            (8, 500, 50, False), (8, 1000, 50, False)]
     for b, t, d, ck in grid:
-        if (b, t, d, ck) in done:
-            results["memory"].append(done[(b, t, d, ck)])  # saved with the next point
-            continue
-        if args.fit_only:
+        if (b, t, d, ck) in done or args.fit_only:
             continue
         r = gradient_memory(args.controller, b, t, d, ck)
         results.add("memory", r)
