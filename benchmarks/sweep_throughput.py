@@ -7,7 +7,9 @@ runs ``members`` members as one chunk, twice: the first call includes the compil
 second is timed end to end (host sampling, transfer, closed loop, results back). At the largest
 member count the smaller chunk sizes are timed as well (their functions are already compiled),
 with each ``--workers`` count (chunks run at once on that many host threads).
-Every record carries the load average at that moment: the machine is shared.
+Every record carries the load average at that moment: the machine is shared. The JSON (--out)
+starts with the command as run and the machine (``harness.machine``: CPU model, SIMD flags,
+cores, load), each child's ``XLA_FLAGS`` beside it, and is rewritten after every record.
 
     python benchmarks/sweep_throughput.py                      # BS, 2 s, members 16 128 1024
     python benchmarks/sweep_throughput.py --controller DL --members 16 64 256 1024 --devices 1 2
@@ -24,6 +26,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import harness
 
 
 def child(args) -> None:
@@ -82,34 +86,30 @@ def main():
     if args.child is not None:
         child(args)
         return
-    import jax
-
-    result = {"command": " ".join([Path(sys.executable).name] + sys.argv),
-              "controller": args.controller, "duration_s": args.duration, "dtype": args.dtype,
-              "jax": jax.__version__, "cpu_count": os.cpu_count(),
-              "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "records": []}
+    result = harness.Results(args.out, __file__, controller=args.controller,
+                             duration_s=args.duration, dtype=args.dtype, child_xla_flags={},
+                             records=[])
+    print("machine:", harness.describe(result["machine"]), flush=True)
     for n in args.devices:
         env = {**os.environ, "JAX_PLATFORMS": "cpu",
                "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
                              f" --xla_force_host_platform_device_count={n}").strip()}
+        result.add("child_xla_flags", {str(n): env["XLA_FLAGS"]})
         cmd = [sys.executable, __file__, "--child", str(n), "--controller", args.controller,
                "--duration", str(args.duration), "--dtype", args.dtype, "--members",
                *map(str, args.members), "--workers", *map(str, args.workers)]
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
         for line in proc.stdout:
             rec = json.loads(line)
-            result["records"].append(rec)
+            result.add("records", rec)
             print(f"devices {rec['devices']} members {rec['members']:5d} chunk {rec['chunk']:5d} "
                   f"workers {rec['workers']}: "
                   f"{rec['us_per_member_step']:7.2f} us/member-step "
                   f"({rec['member_steps_per_s']:.3g} member-steps/s), load "
                   f"{rec['load_before']:.1f}-{rec['load_after']:.1f}", flush=True)
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(result, indent=2) + "\n")
         if proc.wait():
             raise SystemExit(f"child with {n} devices failed ({proc.returncode})")
-    result["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    result.add("finished_utc", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
 
 
 if __name__ == "__main__":
