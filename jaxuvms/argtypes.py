@@ -3,7 +3,9 @@
 Every number an option takes goes through :func:`number`: it must parse, be finite, and lie in
 the stated range, else argparse prints one line naming the option, the allowed range and what
 was given, and exits with status 2. Output folders are checked with :func:`writable_folder`
-before any work starts, so a run never computes for minutes and then fails to save.
+before any work starts, so a run never computes for minutes and then fails to save; the arrays
+a run will keep are sized from its options and held to :func:`memory_limit` with
+:func:`check_memory`, so a run that cannot fit is refused at once instead of failing later.
 """
 
 from __future__ import annotations
@@ -19,13 +21,24 @@ class UsageError(ValueError):
     """A bad option value found after parsing; ``jaxuvms`` prints it and exits with status 2."""
 
 
+def _show(value) -> str:
+    """``value`` written exactly and short: ``%g`` where that is exact, else in full (a very
+    long integer by its first digits and its length)."""
+    if isinstance(value, int):
+        digits = str(value)
+        return digits if len(digits) <= 20 else f"{digits[:12]}... ({len(digits)} digits)"
+    short = f"{value:g}"
+    return short if not math.isfinite(value) or float(short) == value else repr(value)
+
+
 def _bound_text(low, high, low_open, high_open, unit) -> str:
     if low is not None and high is not None:
-        text = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        text = (f"in {'(' if low_open else '['}{_show(low)}, {_show(high)}"
+                f"{')' if high_open else ']'}")
     elif low is not None:
-        text = f"{'>' if low_open else '>='} {low:g}"
+        text = f"{'>' if low_open else '>='} {_show(low)}"
     elif high is not None:
-        text = f"{'<' if high_open else '<='} {high:g}"
+        text = f"{'<' if high_open else '<='} {_show(high)}"
     else:
         text = "finite"
     return f"{text} {unit}".rstrip()
@@ -36,12 +49,12 @@ def check_number(value, low=None, high=None, *, low_open=False, high_open=False,
     """Why ``value`` is out of range (the allowed range stated), or None when it is fine."""
     kind = "an integer" if integer else "a number"
     allowed = _bound_text(low, high, low_open, high_open, unit)
-    if not math.isfinite(value):
+    if not isinstance(value, int) and not math.isfinite(value):  # an int is always finite
         return f"must be {kind} {allowed}, got {value}"
     if low is not None and (value <= low if low_open else value < low):
-        return f"must be {allowed}, got {value:g}"
+        return f"must be {allowed}, got {_show(value)}"
     if high is not None and (value >= high if high_open else value > high):
-        return f"must be {allowed}, got {value:g}"
+        return f"must be {allowed}, got {_show(value)}"
     return None
 
 
@@ -86,3 +99,28 @@ def writable_folder(path, option: str = "--out") -> Path:
     except OSError as exc:
         raise UsageError(f"{option}: cannot write to {path} ({exc.strerror or exc})") from None
     return path
+
+
+MEMORY_FRACTION = 0.5  # of the machine's physical memory a run's stored arrays may take
+FALLBACK_MEMORY = 8 * 2**30  # bytes assumed where the platform does not report its memory
+
+
+def memory_limit() -> int:
+    """Bytes a run's stored arrays may take: ``MEMORY_FRACTION`` of this machine's physical
+    memory (``os.sysconf``), or of ``FALLBACK_MEMORY`` where the platform does not report it."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        total = FALLBACK_MEMORY
+    return int(total * MEMORY_FRACTION)
+
+
+def check_memory(nbytes: float, what: str) -> None:
+    """Raise UsageError when ``nbytes`` (an estimate made from the options before any work) is
+    more than :func:`memory_limit`; ``what`` names the options, e.g. ``"--members 1e6
+    --duration 60"``, and the message states both sizes."""
+    limit = memory_limit()
+    if nbytes > limit:
+        raise UsageError(f"{what} needs ~{nbytes / 2**30:.3g} GiB of samples, more than the "
+                         f"{limit / 2**30:.3g} GiB allowed ({MEMORY_FRACTION:.0%} of this "
+                         f"machine's memory)")
