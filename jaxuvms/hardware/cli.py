@@ -158,7 +158,7 @@ def _print_summary(summary: dict, out: Path) -> None:
     csv_path = out / "samples.csv"
     if not csv_path.exists():
         print(f"jaxuvms hardware: no {csv_path} was written", file=sys.stderr)
-    elif summary["stop_reason"] == "log" or summary["log_error"]:
+    elif summary["stop_reason"] == "log_failure" or summary["log_error"]:
         problem = f" ({summary['log_error']})" if summary["log_error"] else ""
         print(f"jaxuvms hardware: {csv_path} holds the {summary['cycles']} samples logged "
               f"before the log failed{problem}", file=sys.stderr)

@@ -567,8 +567,8 @@ def _append(writer, csv_file, row: list, what: str) -> None:
         writer.writerow(row)
         csv_file.flush()
     except OSError as exc:
-        raise LoopFault("log", f"cannot write {what} to {CSV_NAME}: "
-                               f"{exc.strerror or exc}") from exc
+        raise LoopFault("log_failure", f"cannot write {what} to {CSV_NAME}: "
+                                       f"{exc.strerror or exc}") from exc
 
 
 def _close_log(csv_file, path: Path, failed: bool) -> str | None:
@@ -618,7 +618,7 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
     (``VirtualPort.clock`` / ``VirtualPort.advance`` on a virtual bus). Setting ``stop`` ends
     the run after the current transaction (set before start-up, the servos are not set up).
     Returns the summary: faults (``stop_reason``: ``startup``, ``servo_error``,
-    ``communication``, ``port``, ``log``, ``joint_limit``, ``command``), Ctrl-C
+    ``communication``, ``port_failure``, ``log_failure``, ``joint_limit``, ``command``), Ctrl-C
     (KeyboardInterrupt) and a stop request (``interrupted``) are reported in it, with
     ``torque_off`` (servo -> confirmed) and ``torque_off_detail`` (servo -> what was read
     back, or why not); any other exception is re-raised after the same shutdown. In the
@@ -648,7 +648,8 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
         try:
             csv_file = open(out / CSV_NAME, "w", newline="")
         except OSError as exc:
-            raise LoopFault("log", f"cannot open {out / CSV_NAME}: {exc.strerror or exc}") from exc
+            raise LoopFault("log_failure", f"cannot open {out / CSV_NAME}: "
+                                           f"{exc.strerror or exc}") from exc
         writer = csv.writer(csv_file)
         _append(writer, csv_file, csv_columns(config.read_load), "the header")
         if not stop.is_set():
@@ -666,7 +667,7 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
     except (ServoTimeoutError, ProtocolError) as exc:  # at start-up (the loop holds samples)
         summary["stop_reason"], summary["fault"] = "communication", str(exc)
     except PortError as exc:
-        summary["stop_reason"], summary["fault"] = "port", str(exc)
+        summary["stop_reason"], summary["fault"] = "port_failure", str(exc)
     except KeyboardInterrupt:
         summary["stop_reason"] = "interrupted"
     except BaseException as exc:  # noqa: BLE001 -- shut down first, re-raise below
@@ -678,7 +679,7 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
         checks, summary["torque_off_error"] = _torque_off(bus, config.servo_ids)
         summary["torque_off"] = {str(i): check.confirmed for i, check in checks.items()}
         summary["torque_off_detail"] = {str(i): str(check) for i, check in checks.items()}
-        log_error = _close_log(csv_file, out / CSV_NAME, summary["stop_reason"] == "log")
+        log_error = _close_log(csv_file, out / CSV_NAME, summary["stop_reason"] == "log_failure")
         summary.update(_results(config, record, bus, stats_at_start, loop_stats))
         summary_error = _write_summary(out, summary)
         summary.update(log_error=log_error, summary_error=summary_error)

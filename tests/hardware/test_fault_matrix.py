@@ -87,18 +87,20 @@ CASES = {
         at={10: set_faults(delay=1.0)}, status=1, reason="communication", cycles=13,
         message="READs failed in 4 consecutive cycles", confirmed=False),
     "port unplugged (termios.error)": Case(
-        at={7: unplug(termios.error(5, "Input/output error"))}, status=1, reason="port",
-        cycles=7, message="the port failed: termios.error: Input/output error (errno 5)",
+        at={7: unplug(termios.error(5, "Input/output error"))},
+        status=1, reason="port_failure", cycles=7,
+        message="the port failed: termios.error: Input/output error (errno 5)",
         confirmed=False, detail="the port failed: termios.error"),
     "port unplugged (SerialException)": Case(
         at={7: unplug(serial.SerialException("device reports readiness to read but returned "
                                              "no data"))},
-        status=1, reason="port", cycles=7,
+        status=1, reason="port_failure", cycles=7,
         message="the port failed: SerialException: device reports readiness",
         confirmed=False, detail="the port failed: SerialException"),
     "port unplugged (OSError EIO)": Case(
-        at={7: unplug(OSError(errno.EIO, "Input/output error"))}, status=1, reason="port",
-        cycles=7, message="the port failed: OSError: Input/output error (errno 5)",
+        at={7: unplug(OSError(errno.EIO, "Input/output error"))},
+        status=1, reason="port_failure", cycles=7,
+        message="the port failed: OSError: Input/output error (errno 5)",
         confirmed=False, detail="the port failed: OSError"),
     **{f"servo 2 {flag.name} at start": Case(
         setup=servo_error(2, flag), status=1, reason="servo_error", cycles=0,
@@ -151,7 +153,7 @@ def test_fault_matrix(name, tmp_path, capsys):
         else:
             assert details[str(i)].startswith(NOT_CONFIRMED)
     assert summary["torque_off"] == {str(i): case.confirmed for i in IDS}, details
-    if case.reason == "port":  # the servos heard nothing more: torque stays as it was
+    if case.reason == "port_failure":  # the servos heard nothing more: torque stays as it was
         assert torque_bytes(vbus) == [1, 1, 1, 1]
     else:  # the broadcast torque-off was heard, confirmed or not
         assert torque_bytes(vbus) == [0, 0, 0, 0]
@@ -236,7 +238,7 @@ def test_disk_full_mid_run_keeps_every_complete_sample_and_says_what_was_not_wri
     assert 3 <= n < CYCLES  # the disk filled mid-run
     np.testing.assert_array_equal(data["k"], np.arange(n))
     assert f"holds the {n} samples logged before the log failed" in out.err
-    assert f"hardware loop, mode nn: log after {n}/{CYCLES} cycles" in out.out
+    assert f"hardware loop, mode nn: log_failure after {n}/{CYCLES} cycles" in out.out
     assert f"cannot write sample {n} to" in out.err
     assert "torque off confirmed on 4/4 servos" in out.out
     assert torque_bytes(rig[0]) == [0, 0, 0, 0]
@@ -253,7 +255,7 @@ def test_log_on_a_full_device_never_arms_the_servos(tmp_path, capsys):
     assert ("fault: cannot write the header to samples.csv: No space left on device"
             in out.err)
     summary = json.loads((tmp_path / SUMMARY_NAME).read_text())
-    assert summary["stop_reason"] == "log" and summary["cycles"] == 0
+    assert summary["stop_reason"] == "log_failure" and summary["cycles"] == 0
     assert summary["servos"] is None and summary["torque_off"] == {str(i): True for i in IDS}
     assert not any(pk.code in (p.Instruction.SYNC_WRITE, p.Instruction.WRITE)
                    and pk.params[0] != 24 for pk in _packets(bytes(port.written)))
