@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import random
 import select
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -83,6 +84,11 @@ class ServoPlant(Protocol):
     def advance(self, dt: float, commands: Sequence[ServoCommand]) -> Sequence[ServoState]:
         """Advance physical time by ``dt`` seconds under ``commands``; return the new states."""
 
+    # Optional: ``at_rest(commands) -> bool``, True when advancing under ``commands`` returns
+    # the same states tick after tick (nothing moves). The bus then skips such ticks, and a
+    # real-time front end stops ticking while nothing moves. A plant without it is ticked
+    # every 1 ms of the time the front end passes.
+
 
 class FirstOrderServoPlant:
     """Each servo slews toward its goal, independently, with no load or inertia.
@@ -107,6 +113,11 @@ class FirstOrderServoPlant:
         position = float(initial if isinstance(initial, (int, float)) else initial[index])
         self._positions[index] = position
         return ServoState(position, 0.0, 0.0)
+
+    def at_rest(self, commands: Sequence[ServoCommand]) -> bool:
+        """True when no servo is driven: every state stays (position, 0, 0) under ``commands``."""
+        return all(self._drive(self._positions[index], cmd)[0] == 0.0
+                   for index, cmd in enumerate(commands))
 
     def advance(self, dt: float, commands: Sequence[ServoCommand]) -> list[ServoState]:
         states = []
@@ -406,14 +417,44 @@ class VirtualBus:
         return 10.0 * n_bytes / self.baudrate if self.timing else 0.0
 
     def sync(self, now: float) -> None:
-        """Advance the plant in whole 1 ms ticks up to ``now`` (seconds, any origin)."""
+        """Advance the plant in whole 1 ms ticks up to ``now`` (seconds, any origin).
+
+        A tick taken at rest (the plant's optional ``at_rest``) whose commands are still the
+        same after it is the last one computed: the remaining ticks up to ``now`` would repeat
+        it exactly, so they are counted, not run. An idle bus catches up in one tick.
+        """
         if self._start is None:
             self._start = now
-        while self._start + (self._ticks + 1) * TICK_S <= now:
-            states = self.plant.advance(TICK_S, [s.command() for s in self.servos])
+        while self._tick_due(self._ticks + 1, now):
+            commands = [s.command() for s in self.servos]
+            resting = self._plant_at_rest(commands)
+            states = self.plant.advance(TICK_S, commands)
             for servo, state in zip(self.servos, states):
                 servo.apply_state(state)
             self._ticks += 1
+            if resting and [s.command() for s in self.servos] == commands:
+                self._ticks = self._last_tick_due(now)
+
+    def at_rest(self) -> bool:
+        """Whether ticks under the current registers change nothing (the plant says so), so a
+        real-time front end need not tick while no packet comes."""
+        return self._plant_at_rest([s.command() for s in self.servos])
+
+    def _plant_at_rest(self, commands: list[ServoCommand]) -> bool:
+        at_rest = getattr(self.plant, "at_rest", None)
+        return at_rest is not None and at_rest(commands)
+
+    def _tick_due(self, tick: int, now: float) -> bool:
+        return self._start + tick * TICK_S <= now
+
+    def _last_tick_due(self, now: float) -> int:
+        """The largest tick index k with ``start + k TICK_S <= now`` (at least the current)."""
+        tick = max(self._ticks, int((now - self._start) / TICK_S))
+        while self._tick_due(tick + 1, now):
+            tick += 1
+        while tick > self._ticks and not self._tick_due(tick, now):
+            tick -= 1
+        return tick
 
     def feed(self, data: bytes, now: float) -> list[tuple[float, bytes]]:
         """Take host bytes whose last byte arrived at ``now``; return the replies due."""
@@ -590,46 +631,73 @@ class VirtualPort:
 
 
 class PtyServer:
-    """Serve a :class:`VirtualBus` on a pseudo-terminal from a background thread.
+    """Serve a :class:`VirtualBus` on a pseudo-terminal from two background threads.
 
     ``start()`` returns the slave's path (e.g. ``/dev/pts/3``), which pyserial, the Dynamixel SDK
     or any Dynamixel tool opens like a serial port. The server keeps a slave descriptor open
-    (so the master never sees EIO when a client closes), puts the slave in raw mode, uses real
-    time (``time.monotonic``) for the plant and, with a :class:`Timing`, sleeps until each
-    reply is due. A pty ignores the baud rate the client sets (POSIX only).
+    (so the master never sees EIO when a client closes), puts the slave in raw mode and uses
+    real time (``time.monotonic``) for the plant. A pty ignores the baud rate the client sets
+    (POSIX only).
+
+    A reader thread does nothing but block in ``select`` on the master (no timeout, no
+    polling), read what came and stamp it with its arrival time; the bus thread parses those
+    bytes at their arrival times (so the 100 ms inter-byte rule sees the wire's gaps, not the
+    server's), steps the plant, sleeps until each reply is due under a :class:`Timing` and
+    writes it. A slow plant step (a JAX-stepped arm, a loaded machine) or a reply's delay
+    therefore never stops the reading, and nothing ticks while the plant is at rest
+    (:meth:`VirtualBus.at_rest`): an idle server sleeps in ``select``.
+
+    The master is in packet mode (``TIOCPKT``), so a client's ``tcflush(TCOFLUSH)``
+    (pyserial's ``reset_output_buffer``) is seen: ``client_output_flushes`` counts them. Such a
+    flush discards, in the kernel, bytes the client wrote that the pty has not yet handed to
+    the master (``jaxuvms.hardware.emulate`` gives the measurements); no reader can prevent
+    that.
     """
 
     def __init__(self, bus: VirtualBus):
         self.bus = bus
         self.port_name: str | None = None
+        self.bytes_read = 0
+        self.client_output_flushes = 0
+        self.error: OSError | None = None  # what ended the server, if a pty error did
         self._master = self._slave = -1
+        self._wake_r = self._wake_w = -1
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
+        self._inbox: list[tuple[float, bytes]] = []
+        self._arrived = threading.Condition()
 
     def start(self) -> str:
+        import fcntl
+        import termios
         import tty
 
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
+        fcntl.ioctl(self._master, termios.TIOCPKT, struct.pack("i", 1))
+        self._wake_r, self._wake_w = os.pipe()
         self.port_name = os.ttyname(self._slave)
-        self._thread = threading.Thread(target=self._serve, name="ax12-pty", daemon=True)
-        self._thread.start()
+        self._stop.clear()
+        self._threads = [threading.Thread(target=self._read, name="ax12-pty-read", daemon=True),
+                         threading.Thread(target=self._serve, name="ax12-pty-bus", daemon=True)]
+        for thread in self._threads:
+            thread.start()
         return self.port_name
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-        for fd in (self._master, self._slave):
+        self._halt()
+        for thread in self._threads:
+            thread.join()
+        self._threads = []
+        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
             if fd >= 0:
                 os.close(fd)
-        self._master = self._slave = -1
+        self._master = self._slave = self._wake_r = self._wake_w = -1
 
     @property
     def serving(self) -> bool:
-        """True while the server thread runs (it ends on stop() or a pty error)."""
-        return self._thread is not None and self._thread.is_alive()
+        """True while both server threads run (they end on stop() or a pty error)."""
+        return bool(self._threads) and all(t.is_alive() for t in self._threads)
 
     def __enter__(self) -> "PtyServer":
         self.start()
@@ -638,19 +706,52 @@ class PtyServer:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def _halt(self, error: OSError | None = None) -> None:
+        if error is not None and self.error is None:
+            self.error = error
+        if not self._stop.is_set():
+            self._stop.set()
+            os.write(self._wake_w, b"x")
+        with self._arrived:
+            self._arrived.notify()
+
+    def _read(self) -> None:
+        import termios
+
+        try:
+            while True:
+                readable, _, _ = select.select([self._master, self._wake_r], [], [])
+                if self._wake_r in readable:
+                    return
+                now = time.monotonic()
+                chunk = os.read(self._master, 4096)
+                if chunk[0] != termios.TIOCPKT_DATA:  # a status byte, alone
+                    if chunk[0] & termios.TIOCPKT_FLUSHWRITE:
+                        self.client_output_flushes += 1
+                    continue
+                self.bytes_read += len(chunk) - 1
+                with self._arrived:
+                    self._inbox.append((now, chunk[1:]))
+                    self._arrived.notify()
+        except OSError as exc:
+            self._halt(exc)
+
     def _serve(self) -> None:
-        while not self._stop.is_set():
-            readable, _, _ = select.select([self._master], [], [], 10 * TICK_S)
-            now = time.monotonic()
-            if not readable:
-                self.bus.sync(now)
-                continue
-            try:
-                data = os.read(self._master, 4096)
-                for ready, reply in self.bus.feed(data, now):
-                    delay = ready - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    os.write(self._master, reply)
-            except OSError:
-                return
+        bus = self.bus
+        try:
+            while not self._stop.is_set():
+                timeout = None if bus.at_rest() else 10 * TICK_S
+                with self._arrived:
+                    if not self._inbox and not self._stop.is_set():
+                        self._arrived.wait(timeout)
+                    batch, self._inbox = self._inbox, []
+                if not batch:
+                    bus.sync(time.monotonic())
+                for arrived, data in batch:
+                    for ready, reply in bus.feed(data, arrived):
+                        delay = ready - time.monotonic()
+                        if delay > 0:
+                            time.sleep(delay)
+                        os.write(self._master, reply)
+        except OSError as exc:
+            self._halt(exc)
