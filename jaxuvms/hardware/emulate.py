@@ -11,21 +11,28 @@ import argparse
 import sys
 import threading
 
+from jaxuvms.argtypes import number
+from jaxuvms.hardware import control_table as ct
 from jaxuvms.hardware.cli import stop_on_signals
+from jaxuvms.hardware.protocol import MAX_ID, ValueRangeError
 from jaxuvms.hardware.virtual import Faults, PtyServer, Timing, VirtualBus
 
 
 def run_emulator(n_servos: int = 4, baudrate: int = 1_000_000, *, faults: Faults | None = None,
                  timing: Timing | None = None, stdout=None) -> int:
-    """Serve servos with IDs 1..``n_servos`` (factory defaults, 1 Mbps) until Ctrl-C or
-    SIGTERM; return 0.
+    """Serve servos with IDs 1..``n_servos`` (factory defaults but Baud Rate, which is set to
+    ``baudrate``) until Ctrl-C or SIGTERM; return 0, or 1 if the pty failed.
 
-    The first line written to ``stdout`` is the pty path; a summary follows. Both signals get
-    their own handlers while serving (from the main thread), so they stop the server even when
-    the process was started with SIGINT ignored (as a shell does for a background job).
+    The first line written to ``stdout`` is the pty path; a summary follows (bytes served,
+    and how often the client flushed its unsent output, which can lose writes: see the module
+    docstring). Both signals get their own handlers while serving (from the main thread), so
+    they stop the server even when the process was started with SIGINT ignored (as a shell
+    does for a background job).
     """
     out = stdout if stdout is not None else sys.stdout
     bus = VirtualBus(range(1, n_servos + 1), baudrate=baudrate, timing=timing, faults=faults)
+    for servo in bus.servos:
+        servo.set("baud_rate", ct.bps_to_baud_rate(baudrate))
     server = PtyServer(bus)
     stop = threading.Event()
     path = server.start()
@@ -40,6 +47,15 @@ def run_emulator(n_servos: int = 4, baudrate: int = 1_000_000, *, faults: Faults
         pass
     finally:
         server.stop()
+    print(f"# read {server.bytes_read} bytes; the client flushed its unsent output "
+          f"{server.client_output_flushes} times", file=out, flush=True)
+    if server.client_output_flushes:
+        print("jaxuvms emulate: warning: the client discarded its unsent output (tcflush "
+              "TCOFLUSH) before writes; on a pty that loses any packet not yet passed on, "
+              "e.g. an unanswered SYNC_WRITE", file=sys.stderr)
+    if server.error is not None:
+        print(f"jaxuvms emulate: the pty failed: {server.error}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -49,30 +65,43 @@ def cmd_emulate(args) -> int:
     return run_emulator(args.servos, args.baudrate, faults=faults, timing=timing)
 
 
-def _servo_count(text: str) -> int:
-    value = int(text)
-    if not 1 <= value <= 253:
-        raise argparse.ArgumentTypeError(f"must be in 1..253, got {text}")
-    return value
+MAX_USB_LATENCY_MS = 1000.0  # an FTDI latency timer is 1-255 ms; more is no real adapter
+
+
+def _baudrate(text: str) -> int:
+    """A bit rate the AX-12A's Baud Rate register can be set to (``2e6 / (n + 1)``, within
+    the UART's 3 % margin), e.g. 1000000, 57600, 9600."""
+    bps = number(7843, 2_000_000, integer=True, unit="bps")(text)
+    try:
+        ct.bps_to_baud_rate(bps)
+    except ValueRangeError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return bps
 
 
 def add_emulate_parser(subparsers) -> None:
     """Register ``emulate`` on an ``argparse`` subparsers object."""
     p = subparsers.add_parser("emulate", help="virtual AX-12A servos on a pseudo-terminal",
                               description=__doc__)
-    p.add_argument("--servos", type=_servo_count, default=4, metavar="N",
-                   help="number of servos, IDs 1..N (default 4)")
-    p.add_argument("--baudrate", type=int, default=1_000_000,
-                   help="bus baud rate the servos expect (default 1000000; a pty ignores it)")
-    p.add_argument("--drop", type=float, default=0.0, help="probability a reply is dropped")
-    p.add_argument("--corrupt", type=float, default=0.0,
-                   help="probability a reply has one bit flipped")
-    p.add_argument("--delay", type=float, default=0.0,
-                   help="probability a reply is 50 ms late")
-    p.add_argument("--seed", type=int, default=0, help="fault-injection seed")
+    probability = number(0, 1)
+    p.add_argument("--servos", type=number(1, MAX_ID, integer=True), default=4, metavar="N",
+                   help=f"number of servos, IDs 1..N, N in 1..{MAX_ID} (default 4)")
+    p.add_argument("--baudrate", type=_baudrate, default=1_000_000,
+                   help="bus baud rate the servos are set to: 7843..2000000 bps within 3 %% "
+                        "of 2000000 / (n + 1) (default 1000000; a pty ignores it, --timing "
+                        "uses it for wire time)")
+    p.add_argument("--drop", type=probability, default=0.0,
+                   help="probability in [0, 1] a reply is dropped (default 0)")
+    p.add_argument("--corrupt", type=probability, default=0.0,
+                   help="probability in [0, 1] a reply has one bit flipped (default 0)")
+    p.add_argument("--delay", type=probability, default=0.0,
+                   help="probability in [0, 1] a reply is 50 ms late (default 0)")
+    p.add_argument("--seed", type=number(0, integer=True), default=0,
+                   help="fault-injection seed, an integer >= 0 (default 0)")
     p.add_argument("--timing", action="store_true",
                    help="delay replies by wire time, return delay and USB latency")
-    p.add_argument("--usb-latency-ms", type=float, default=1.0,
-                   help="USB latency with --timing (default 1 ms)")
+    p.add_argument("--usb-latency-ms", type=number(0, MAX_USB_LATENCY_MS, unit="ms"),
+                   default=1.0, help=f"USB latency with --timing, 0..{MAX_USB_LATENCY_MS:g} ms "
+                                     f"(default 1 ms)")
     p.set_defaults(func=cmd_emulate)
 

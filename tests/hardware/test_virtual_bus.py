@@ -494,15 +494,71 @@ def test_emulator_prints_port_first_and_stops_on_ctrl_c(signum):
         proc.stdout.close()
 
 
-def test_emulate_parser_options():
+def _emulate_parser():
     import argparse
 
-    from jaxuvms.hardware.emulate import add_emulate_parser, cmd_emulate
+    from jaxuvms.hardware.emulate import add_emulate_parser
 
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(prog="jaxuvms")
     add_emulate_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["emulate", "--drop", "0.01", "--timing"])
-    assert (args.servos, args.baudrate, args.drop, args.timing) == (4, 1_000_000, 0.01, True)
-    assert args.func is cmd_emulate
-    with pytest.raises(SystemExit):
-        parser.parse_args(["emulate", "--servos", "0"])
+    return parser
+
+
+def test_emulate_parser_options():
+    from jaxuvms.hardware.emulate import cmd_emulate
+
+    args = _emulate_parser().parse_args(["emulate", "--drop", "0.01", "--timing", "--baudrate",
+                                         "57600", "--usb-latency-ms", "0"])
+    assert (args.servos, args.baudrate, args.drop, args.timing) == (4, 57600, 0.01, True)
+    assert args.usb_latency_ms == 0.0 and args.func is cmd_emulate
+
+
+@pytest.mark.parametrize("option, value, allowed", [
+    ("--drop", "2", "must be in [0, 1], got 2"),
+    ("--corrupt", "-0.1", "must be in [0, 1], got -0.1"),
+    ("--delay", "nan", "must be a number in [0, 1], got nan"),
+    ("--baudrate", "0", "must be in [7843, 2000000] bps, got 0"),
+    ("--baudrate", "1e6", "must be an integer in [7843, 2000000] bps, got '1e6'"),
+    ("--baudrate", "1500000", "cannot be set: the nearest register value 0 gives 2000000 bps"),
+    ("--usb-latency-ms", "-1", "must be in [0, 1000] ms, got -1"),
+    ("--usb-latency-ms", "inf", "must be a number in [0, 1000] ms, got inf"),
+    ("--servos", "0", "must be in [1, 253], got 0"),
+    ("--servos", "254", "must be in [1, 253], got 254"),
+    ("--servos", "two", "must be an integer in [1, 253], got 'two'"),
+    ("--seed", "-1", "must be >= 0, got -1"),
+])
+def test_emulate_option_errors_are_one_usage_line_with_status_2(capsys, option, value, allowed):
+    """Issue 17 item 7: each bad value is refused at parse time (exit 2, the option and its
+    range named), not a ValueRangeError traceback once the emulator starts."""
+    with pytest.raises(SystemExit) as stopped:
+        _emulate_parser().parse_args(["emulate", option, value])
+    assert stopped.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith(f"jaxuvms emulate: error: argument {option}: ")
+    assert allowed in error
+
+
+def _start_emulator(*args):
+    """``run_emulator(*args)`` in a child process: (process, the pty path it printed first)."""
+    code = f"from jaxuvms.hardware.emulate import run_emulator; run_emulator{args!r}"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    return proc, proc.stdout.readline().strip()
+
+
+@needs_pty
+def test_emulator_servos_listen_at_the_chosen_baud_rate():
+    """--baudrate sets the servos' Baud Rate register: at 57600 bps they answer (factory
+    1 Mbps servos ignored such a bus: every read timed out)."""
+    proc, path = _start_emulator(2, 57600)
+    try:
+        with ServoBus(open_serial(path, 57600), timeout_s=0.5) as bus:
+            assert [bus.read_items(i, "baud_rate")["baud_rate"] for i in (1, 2)] == [34, 34]
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0 and "the client flushed its unsent output 0 times" in out
+    finally:
+        proc.kill()
+        proc.stdout.close()
+        proc.stderr.close()
