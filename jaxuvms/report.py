@@ -60,21 +60,24 @@ def _markdown(s: dict) -> str:
         f"{cfg['current']} m/s, {cfg['duration']} s at dt = {cfg['dt']} s ({cfg['integrator']}, "
         f"{cfg['dtype']}). Net weight {s['net_weight_N']:.1f} N.",
         "",
+    ] + (["**The nominal run diverged**: its numbers are its last valid state.", ""]
+         if nom["diverged"] else []) + [
         "| quantity | nominal | ensemble P5 | P50 | P95 |",
         "|---|---|---|---|---|",
     ]
-    for key, label in (("sink_m", "sink (m)"), ("downstream_drift_m", "drift along x (m)")):
-        e = ens[key]
-        lines.append(f"| {label} | {nom[key]:.4f} | {e['p5']:.4f} | {e['p50']:.4f} | "
-                     f"{e['p95']:.4f} |")
-    e = ens["final_roll_rad"]
-    lines.append(f"| final roll (rad) | {nom['final_zeta']['phi']:.4f} | {e['p5']:.4f} | "
-                 f"{e['p50']:.4f} | {e['p95']:.4f} |")
+    rows = (("sink (m)", nom["sink_m"], ens["sink_m"]),
+            ("drift along x (m)", nom["downstream_drift_m"], ens["downstream_drift_m"]),
+            ("final roll (rad)", nom["final_zeta"]["phi"], ens["final_roll_rad"]))
+    for label, value, e in rows:
+        spread = " | ".join(f"{e[p]:.4f}" for p in ("p5", "p50", "p95")) if e else "- | - | -"
+        lines.append(f"| {label} | {value:.4f} | {spread} |")
     t = s["timing"]
     lines += [
         "",
         f"Ensemble: {ens['members']} members, fields {', '.join(ens['perturbed_fields'])} "
-        f"scaled by U(1 ± {ens['spread']}), seed {ens['seed']}; {ens['diverged']} diverged.",
+        f"scaled by U(1 ± {ens['spread']}), seed {ens['seed']}; {ens['diverged']} diverged"
+        + (" (left out of the percentiles)." if ens["sink_m"] else
+           ": no ensemble statistics (every member diverged)."),
         f"Ensemble throughput: {t['ensemble_member_steps_per_s']:.3g} member-steps/s "
         f"({t['backend']}).",
         "",
@@ -89,10 +92,12 @@ def _figures(result: dict, out: Path) -> list[Path]:
     t, zeta = result["times"], result["zeta"]
     fig, axes = plt.subplots(3, 3, figsize=(12, 8), sharex=True)
     units = ["m"] * 3 + ["rad"] * 6
+    kept = result["ensemble_zeta"][~result["ensemble_diverged"]]  # diverged members left out
     for k, ax in enumerate(axes.ravel()):
-        ens = result["ensemble_zeta"][:, :, k]
-        ax.fill_between(t, np.percentile(ens, 5, axis=0), np.percentile(ens, 95, axis=0),
-                        alpha=0.3, label="ensemble P5-P95")
+        if len(kept):
+            ax.fill_between(t, np.percentile(kept[:, :, k], 5, axis=0),
+                            np.percentile(kept[:, :, k], 95, axis=0), alpha=0.3,
+                            label="ensemble P5-P95")
         ax.plot(t, zeta[:, k], "k", lw=1.2, label="nominal")
         ax.set_title(f"{COORDINATES[k]} ({units[k]})")
         ax.grid(alpha=0.3)
@@ -197,13 +202,16 @@ def _metrics_markdown(s: dict) -> str:
 
 
 def _joint_task_markdown(s: dict, figures: list[Path]) -> str:
+    from jaxuvms.reproduce import PERIOD
+
     cfg = s["config"]
     lines = [
         "# Chapter 3 joint task: BS, NN and DL",
         "",
         f"Joint task of Sec. 3.4.2: vehicle holds the zero pose, joints follow (3.85), start at "
-        f"rest at zeta = [0, 0, 0, 0, 0, 0, q_d(0)]; {cfg['duration_s']:g} s (two periods of "
-        f"(3.85)) at dt = {cfg['dt_s']:g} s, RK4, {cfg['dtype']} on {cfg['backend']}.",
+        f"rest at zeta = [0, 0, 0, 0, 0, 0, q_d(0)]; {cfg['duration_s']:g} s "
+        f"({cfg['duration_s'] / PERIOD:.3g} periods of (3.85)) at dt = {cfg['dt_s']:g} s, RK4, "
+        f"{cfg['dtype']} on {cfg['backend']}.",
         "",
         "**Plant-controller mismatch** (`default`, used for the figures and findings): the "
         "controllers' nominal model has added mass and vehicle damping 30% low, link drag 50% "
@@ -219,7 +227,7 @@ def _joint_task_markdown(s: dict, figures: list[Path]) -> str:
     ]
     for mismatch, findings in s["findings"].items():
         for f in findings:
-            verdict = {True: "yes", False: "**no**", None: "not assessable",
+            verdict = {True: "yes", False: "**no**", None: "not assessed",
                        "partly": "partly"}[f["reproduced"]]
             lines.append(f"| {f['finding']} | {mismatch} | {verdict} | {f['evidence']} |")
     lines += ["", "Criteria: `jaxuvms.reproduce.assess_findings` (docstring); nothing was tuned to "

@@ -39,10 +39,20 @@ from jaxuvms.control.references import JOINT_TASK_FREQUENCY
 from jaxuvms.control.sliding_mode import default_params as dl_default_params
 from jaxuvms.dynamics import DEFAULT_DT, State
 from jaxuvms.gains import load_gains
-from jaxuvms.simulate import COORDINATES, SampledRun
+from jaxuvms.simulate import COORDINATES, SampledRun, sampled_span
 
 PERIOD = 2 * np.pi / JOINT_TASK_FREQUENCY  # 20 s, the period of (3.85)
 JOINT_CONTROLLERS = ("BS", "NN", "DL")
+# numbers stored per sample and run (t, zeta, zeta_d, tau, xi), on the device and on the host
+JOINT_SAMPLE_VALUES = 2 * 37
+# BS start-up finding: oscillating part = error minus its centred moving average over this
+# window; its RMS before STARTUP_EARLY is compared with its RMS from STARTUP_LATER on
+OSCILLATION_WINDOW = 0.5  # s
+STARTUP_EARLY = 2.0  # s
+STARTUP_LATER = 5.0  # s
+# the shortest run that has oscillating-part samples from STARTUP_LATER on (half a window
+# after it, and room for the sample spacing)
+STARTUP_MIN_DURATION = STARTUP_LATER + OSCILLATION_WINDOW
 
 
 @dataclass(frozen=True)
@@ -54,15 +64,18 @@ class JointTaskConfig(SampledRun):
     printed_mu_variant: bool = True  # also run DL with the printed mu = 150
     gains_file: str | None = None  # jaxuvms-gains/1 JSON: also run its controllers' gains
 
+    DT_MAX = 0.01  # s
+
+    @property
+    def n_runs(self) -> int:
+        """Members of all controllers (``_members``), counting one gains-file run for each."""
+        return sum(2 + (name == "DL" and self.printed_mu_variant)
+                   + (self.gains_file is not None) for name in self.controllers)
+
     def validate(self):
-        checks = [
-            ("duration", self.duration > 0, "> 0 s"),
-            ("dt", 0 < self.dt <= 0.01, "in (0, 0.01] s"),
-            ("sample_rate", 0 < self.sample_rate <= 1 / self.dt, f"in (0, {1 / self.dt:g}] Hz"),
-        ]
+        self._check_sampling()
         if self.gains_file is not None:
-            checks.append(("gains_file", Path(self.gains_file).is_file(), "an existing file"))
-        self._check(checks)
+            self._check([("gains_file", Path(self.gains_file).is_file(), "an existing file")])
         unknown = [c for c in self.controllers if c not in JOINT_CONTROLLERS]
         if unknown or not self.controllers:
             raise ValueError(f"controllers: must be a non-empty subset of {JOINT_CONTROLLERS}, "
@@ -164,18 +177,22 @@ def _oscillating_part(t, x, width):
 def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "default") -> list:
     """The four findings of Sec. 3.5 (p. 3.4.4 and the chapter summary), measured.
 
+    Each run holds at least two samples (``JointTaskConfig`` refuses shorter runs); a finding
+    the run is too short for has ``reproduced`` None and says the length it needs.
+
     Criteria:
     1. BS steady-state error: mean heave error over the last quarter of the run above 1 mm and
        10x that of NN and of DL.
     2. BS start-up fluctuations: on at least two joints, the oscillating part of the error
        (error minus its centred 0.5 s moving average) has an RMS over the first 2 s at least three
-       times its RMS after 5 s. (A first criterion compared plain amplitudes, max |e| in the
+       times its RMS after 5 s; needs a run of 5.5 s (``STARTUP_MIN_DURATION``), otherwise
+       not assessed. (A first criterion compared plain amplitudes, max |e| in the
        first second vs after 2 s; the first run showed that the start-up transient is an
        oscillation smaller than BS's later gravity-driven error, so it tested the wrong thing.
        Both numbers are reported.)
     3. NN repeats its error every period: on every joint, the error over the second period
        correlates with the first (Pearson r > 0.9) with RMS ratio in [0.5, 2]; needs two
-       periods (40 s), otherwise not assessable. "partly" when this holds on some joint only
+       periods (40 s), otherwise not assessed. "partly" when this holds on some joint only
        once the first 2 s of each period (NN's start-up transient from W0) are left out.
     4. DL smallest errors: DL's ISE is the smallest of the three on every joint coordinate and
        in the sum over all nine.
@@ -187,6 +204,10 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
         out.append({"key": key, "finding": text, "reproduced": reproduced,
                     "evidence": evidence, "numbers": numbers})
 
+    def not_assessed(key, text, needs, span):
+        finding(key, text, None, f"not assessed: needs a run of >= {needs:g} s, this one "
+                f"covers {span:g} s")
+
     if bs and nn and dl:
         t = bs["t"]
         late = t >= 0.75 * t[-1]
@@ -197,11 +218,16 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
                 f" NN {heave['NN'] * 1e3:.3g} mm, DL {heave['DL'] * 1e3:.3g} mm",
                 mean_abs_heave_error_m=heave)
 
+    if bs and nn and dl and sampled_span(bs["t"]) < STARTUP_MIN_DURATION:
+        not_assessed("bs_startup_transient", "BS shows fluctuations when the joints start to "
+                     "move", STARTUP_MIN_DURATION, sampled_span(bs["t"]))
+    elif bs and nn and dl:
+        t = bs["t"]
         e = _error(bs)[:, 6:]
         spacing = t[1] - t[0]
-        tw, wiggle = _oscillating_part(t, e, max(1, int(round(0.5 / spacing))))
-        early_rms = np.sqrt(np.mean(wiggle[tw < 2.0] ** 2, axis=0))
-        later_rms = np.sqrt(np.mean(wiggle[tw >= 5.0] ** 2, axis=0))
+        tw, wiggle = _oscillating_part(t, e, max(1, int(round(OSCILLATION_WINDOW / spacing))))
+        early_rms = np.sqrt(np.mean(wiggle[tw < STARTUP_EARLY] ** 2, axis=0))
+        later_rms = np.sqrt(np.mean(wiggle[tw >= STARTUP_LATER] ** 2, axis=0))
         ratio = early_rms / np.maximum(later_rms, 1e-15)
         early_max = np.abs(e[t < 1.0]).max(axis=0)
         later_max = np.abs(e[t >= 2.0]).max(axis=0)
@@ -220,7 +246,7 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
 
     if nn:
         t = nn["t"]
-        span = t[-1] + (t[1] - t[0])
+        span = sampled_span(t)
         if span >= 2 * PERIOD - 1e-9:
             e = _error(nn)[:, 6:]
             corr, rms = _period_similarity(t, e, skip=0.0)
@@ -237,9 +263,8 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
                     correlation=corr, rms_ratio=rms, correlation_after_2s=corr_late,
                     rms_ratio_after_2s=rms_late)
         else:
-            finding("nn_periodic_error", "NN repeats a similar joint error every period", None,
-                    f"the run ({span:g} s) is shorter than two "
-                    f"periods ({2 * PERIOD:g} s)")
+            not_assessed("nn_periodic_error", "NN repeats a similar joint error every period",
+                         2 * PERIOD, span)
 
     if bs and nn and dl:
         ise = {r["controller"]: r["ise"] for r in (bs, nn, dl)}

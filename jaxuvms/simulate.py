@@ -8,6 +8,7 @@ the system, the current carries it downstream, the arm folds under its own net w
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -33,17 +34,31 @@ ENSEMBLE_FIELDS = ("mass", "volume", "added_mass", "linear_damping", "quadratic_
 
 def sampling(duration: float, dt: float, sample_rate: float) -> tuple[int, int]:
     """``(decimation, n_steps)``: keep every ``decimation``-th of ``n_steps`` steps of ``dt`` so
-    the samples come at ``sample_rate``; ``n_steps`` is ``duration / dt`` rounded down to a
-    whole number of samples (at least one)."""
+    the samples come at ``sample_rate`` (at every step when ``dt`` is longer than
+    ``1 / sample_rate``); ``n_steps`` is ``duration / dt`` rounded down to a whole number of
+    samples (at least one)."""
     decimation = max(1, int(round(1.0 / (sample_rate * dt))))
     n = int(round(duration / dt))
     return decimation, max(decimation, n - n % decimation)
 
 
+DURATION_MAX = 3600.0  # s, the longest run of every job; with DT_MIN its steps fit an int32
+DT_MIN = 1e-5  # s, the shortest step of every job
+MIN_SAMPLES = 2  # stored samples a run needs at least (a sample spacing, a first and a last)
+MIN_STEPS = 10  # steps a run needs at least
+
+
+def sampled_span(t) -> float:
+    """Seconds a sampled run covers: from its first sample to one spacing after its last (a
+    run holds at least ``MIN_SAMPLES``)."""
+    return float(t[-1] - t[0] + (t[1] - t[0]))
+
+
 class SampledRun:
     """Mixin of the job configurations: ``duration``, ``dt`` and ``sample_rate`` give
     ``decimation`` and ``n_steps`` (``sampling``); ``_check`` raises on the first failed
-    ``(field, ok, allowed)`` check, naming the field and its allowed range."""
+    ``(field, ok, allowed)`` check, naming the field and its allowed range, and
+    ``_check_sampling`` checks the three, ``dt`` against the job's own ``DT_MAX``."""
 
     @property
     def decimation(self) -> int:
@@ -53,10 +68,47 @@ class SampledRun:
     def n_steps(self) -> int:
         return sampling(self.duration, self.dt, self.sample_rate)[1]
 
+    @property
+    def n_samples(self) -> int:
+        return self.n_steps // self.decimation
+
+    @property
+    def min_duration(self) -> float:
+        """The shortest ``duration`` accepted with this ``dt`` and ``sample_rate``: at least
+        ``MIN_SAMPLES`` stored samples and ``MIN_STEPS`` steps."""
+        return self._min_steps * self.dt
+
+    @property
+    def _min_steps(self) -> int:
+        return self.decimation * max(MIN_SAMPLES, -(-MIN_STEPS // self.decimation))
+
+    def sample_bytes(self, members: int, values: int, itemsize: int) -> int:
+        """Bytes of ``values`` numbers of ``itemsize`` per stored sample of ``members`` runs."""
+        return members * self.n_samples * values * itemsize
+
     def _check(self, checks):
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name}: must be {allowed}, got {getattr(self, name)}")
+
+    def _check_sampling(self):
+        self._check([
+            ("duration", 0 < self.duration <= DURATION_MAX, f"in (0, {DURATION_MAX:g}] s"),
+            ("dt", DT_MIN <= self.dt <= self.DT_MAX, f"in [{DT_MIN:g}, {self.DT_MAX:g}] s"),
+            ("sample_rate", 0 < self.sample_rate < math.inf, "a finite number > 0 Hz"),
+        ])
+        if self.n_steps < self._min_steps:
+            raise ValueError(
+                f"duration: must be >= {self.min_duration:g} s with dt = {self.dt:g} s (at least "
+                f"{MIN_STEPS} steps and {MIN_SAMPLES} samples at {self.sample_rate:g} Hz), got "
+                f"{self.duration:g}")
+
+
+MEMBERS_MAX = 1_000_000  # ensemble members; the memory check (cli) usually binds first
+SEED_MAX = 2**32 - 1
+CURRENT_MAX = 10.0  # m/s, each inertial component given on the command line
+# numbers stored per sample and member: zeta and xi of the rollout, and the host copy of zeta
+PASSIVE_SAMPLE_VALUES = 27
 
 
 @dataclass(frozen=True)
@@ -70,18 +122,28 @@ class PassiveConfig(SampledRun):
     sample_rate: float = 100.0  # Hz of the stored trajectories
     seed: int = 0
 
+    DT_MAX = 0.05  # s
+
     def validate(self):
-        checks = [
-            ("duration", self.duration > 0, "> 0 s"),
-            ("dt", 0 < self.dt <= 0.05, "in (0, 0.05] s"),
-            ("members", self.members >= 1, ">= 1"),
+        self._check_sampling()
+        self._check([
+            ("members", 1 <= self.members <= MEMBERS_MAX, f"in [1, {MEMBERS_MAX}]"),
             ("spread", 0 <= self.spread < 1, "in [0, 1)"),
-            ("sample_rate", 0 < self.sample_rate <= 1 / self.dt, f"in (0, {1 / self.dt:g}] Hz"),
-        ]
-        self._check(checks)
+            ("seed", 0 <= self.seed <= SEED_MAX, f"an integer in [0, {SEED_MAX}]"),
+        ])
         if len(self.current) != 3 or not np.all(np.isfinite(self.current)):
             raise ValueError(f"current: must be 3 finite values in m/s, got {self.current}")
         return self
+
+
+def passive_bytes(config: PassiveConfig, itemsize: int) -> int:
+    """Estimated bytes of the arrays ``run_passive`` keeps, from the sizes alone: for every
+    member and the nominal run, the stored samples (``PASSIVE_SAMPLE_VALUES`` numbers each) and
+    three copies of the parameters (host draws, broadcast batch, perturbed batch)."""
+    params = sum(np.size(leaf) for leaf in jax.tree_util.tree_leaves(seed_uvms()))
+    members = config.members + 1
+    return config.sample_bytes(members, PASSIVE_SAMPLE_VALUES, itemsize) + \
+        members * 3 * params * itemsize
 
 
 def ensemble_parameters(nominal, members: int, spread: float, seed: int):
@@ -98,8 +160,24 @@ def ensemble_parameters(nominal, members: int, spread: float, seed: int):
     return batched.replace(**{k: jnp.asarray(v, nominal.mass.dtype) for k, v in changes.items()})
 
 
+def ensemble_stats(values, kept) -> dict | None:
+    """Mean, std, P5, P50, P95, min and max of ``values[kept]`` (the members that did not
+    diverge); None when no member is kept."""
+    v = np.asarray(values)[kept]
+    if not v.size:
+        return None
+    return {"mean": float(v.mean()), "std": float(v.std()),
+            "p5": float(np.percentile(v, 5)), "p50": float(np.percentile(v, 50)),
+            "p95": float(np.percentile(v, 95)), "min": float(v.min()), "max": float(v.max())}
+
+
 def run_passive(config: PassiveConfig, dtype=None) -> dict:
-    """Run the nominal and ensemble rollouts; return arrays and a JSON-ready summary."""
+    """Run the nominal and ensemble rollouts; return arrays and a JSON-ready summary.
+
+    Diverged members (``rollout`` flags and freezes them) are counted and left out of the
+    ensemble statistics, which are None when every member diverged; the summary's
+    ``sample_rate`` is the rate of the stored samples (every step when ``dt`` is longer than
+    ``1 / config.sample_rate``)."""
     config.validate()
     nominal = updated(seed_uvms(dtype=dtype), current=list(config.current))
     dtype = nominal.mass.dtype
@@ -127,17 +205,12 @@ def run_passive(config: PassiveConfig, dtype=None) -> dict:
     ens_final = np.asarray(ens.final.zeta)
     finite = ~np.asarray(ens.diverged)
 
-    def stats(values):
-        v = values[finite]
-        return {"mean": float(v.mean()), "std": float(v.std()),
-                "p5": float(np.percentile(v, 5)), "p50": float(np.percentile(v, 50)),
-                "p95": float(np.percentile(v, 95)), "min": float(v.min()), "max": float(v.max())}
-
     net_weight = float(jnp.sum(nominal.mass - nominal.rho * nominal.volume) * nominal.gravity)
     summary = {
         "scenario": "passive: seed UVMS released at rest, no control, constant current",
         "config": {**config.__dict__, "current": list(config.current),
                    "arm_deg": list(config.arm_deg), "n_steps": n, "decimation": dec,
+                   "sample_rate": 1.0 / (dec * dt),
                    "dtype": str(jnp.dtype(dtype)), "integrator": "rk4"},
         "net_weight_N": net_weight,
         "nominal": {
@@ -155,9 +228,9 @@ def run_passive(config: PassiveConfig, dtype=None) -> dict:
             "spread": config.spread,
             "seed": config.seed,
             "diverged": int((~finite).sum()),
-            "sink_m": stats(ens_final[:, 2] - float(zeta0[2])),
-            "downstream_drift_m": stats(ens_final[:, 0]),
-            "final_roll_rad": stats(ens_final[:, 3]),
+            "sink_m": ensemble_stats(ens_final[:, 2] - float(zeta0[2]), finite),
+            "downstream_drift_m": ensemble_stats(ens_final[:, 0], finite),
+            "final_roll_rad": ensemble_stats(ens_final[:, 3], finite),
         },
         "timing": {
             "nominal_seconds_including_compile": nominal_seconds,

@@ -39,7 +39,7 @@ from jaxuvms.control.references import FORCE_TASK_APPROACH, FORCE_TASK_FORCE, FO
 from jaxuvms.control.task_space import TS, TS_JT, TS_PRINTED
 from jaxuvms.dynamics import DEFAULT_DT, State
 from jaxuvms.scenarios import TASKS
-from jaxuvms.simulate import SampledRun
+from jaxuvms.simulate import SampledRun, sampled_span
 
 TRIANGLE_CONTROLLERS = {"TS": TS, "TS_PRINTED": TS_PRINTED, "TS_JT": TS_JT}
 TASK_MISMATCHES = ("matched", "default")  # headline first
@@ -57,6 +57,10 @@ DRIFT_MIN = 0.05  # m or rad, and at least this large
 FORCE_BAND = 0.02  # relative, 200 N +- 2%
 FORCE_HOLD = 5.0  # s within the band at the end of the run
 TANGENT_HOLD = 5e-3  # m, tangential deviation after contact
+FORCE_MIN_DURATION = FORCE_TASK_APPROACH + FORCE_HOLD  # s: approach, then the hold to judge
+# numbers stored per sample and run (t, zeta, xi, x_d, x, tau, f_contact), on the device and
+# on the host
+TASK_SAMPLE_VALUES = 2 * 37
 
 
 @dataclass(frozen=True)
@@ -68,13 +72,15 @@ class TasksConfig(SampledRun):
     sample_rate: float = 100.0  # Hz of the stored trajectories
     mismatches: tuple = TASK_MISMATCHES
 
+    DT_MAX = 0.002  # s
+
+    @property
+    def n_runs(self) -> int:
+        """Runs of both tasks: every triangle mapping and the force law, per mismatch."""
+        return (len(TRIANGLE_CONTROLLERS) + 1) * len(self.mismatches)
+
     def validate(self):
-        checks = [
-            ("duration", self.duration > 0, "> 0 s"),
-            ("dt", 0 < self.dt <= 0.002, "in (0, 0.002] s"),
-            ("sample_rate", 0 < self.sample_rate <= 1 / self.dt, f"in (0, {1 / self.dt:g}] Hz"),
-        ]
-        self._check(checks)
+        self._check_sampling()
         unknown = [m for m in self.mismatches if m not in TASK_MISMATCHES]
         if unknown or not self.mismatches or len(set(self.mismatches)) != len(self.mismatches):
             raise ValueError(f"mismatches: must be distinct entries of {TASK_MISMATCHES}, got "
@@ -226,12 +232,20 @@ def assess(runs: list, mismatch: str = HEADLINE) -> list:
     5. Force task: contact detected; the normal force enters 200 N +- 2% for good and stays
        there for at least the last 5 s; the tangential position stays within 5 mm of the
        reference after contact; every entry of xi below 1e-3 at the end.
+
+    A criterion the run is too short for has ``met`` None and says the length it needs: the
+    triangle's rest at the end needs the whole triangle (30 s), the force's settling and rest
+    the approach and the hold (15 s).
     """
     out = []
 
     def item(key, text, ok, evidence, **numbers):
         out.append({"key": key, "criterion": text, "met": ok, "evidence": evidence,
                     "numbers": numbers})
+
+    def not_assessed(key, text, needs, t):
+        item(key, text, None, f"not assessed: needs a run of >= {needs:g} s, this one covers "
+             f"{sampled_span(t):g} s")
 
     ts = find_run(runs, "triangle", "TS", mismatch)
     jt = find_run(runs, "triangle", "TS_JT", mismatch)
@@ -246,11 +260,15 @@ def assess(runs: list, mismatch: str = HEADLINE) -> list:
                  f"max |e| {err['max_norm_m'] * 1e3:.4g} mm, RMS {err['rms_norm_m'] * 1e3:.4g} mm"
                  " for t >= 1 s", **err)
         final = np.abs(ts["final_xi"])
-        item("triangle_at_rest", "vehicle and joint velocities ~ 0 at the end",
-             bool(final.max() < REST_SPEED),
-             f"final max |xi|: vehicle linear {final[:3].max():.2e} m/s, angular "
-             f"{final[3:6].max():.2e} rad/s, joints {final[6:].max():.2e} rad/s "
-             f"(bound {REST_SPEED:g})", final_abs_xi=final.tolist())
+        if sampled_span(ts["t"]) < TRIANGLE_DURATION:
+            not_assessed("triangle_at_rest", "vehicle and joint velocities ~ 0 at the end",
+                         TRIANGLE_DURATION, ts["t"])
+        else:
+            item("triangle_at_rest", "vehicle and joint velocities ~ 0 at the end",
+                 bool(final.max() < REST_SPEED),
+                 f"final max |xi|: vehicle linear {final[:3].max():.2e} m/s, angular "
+                 f"{final[3:6].max():.2e} rad/s, joints {final[6:].max():.2e} rad/s "
+                 f"(bound {REST_SPEED:g})", final_abs_xi=final.tolist())
         exc, speed = excursions(ts)
         ok = (not ts["diverged"]) and exc[:3].max() < VEHICLE_SMALL \
             and exc[3:6].max() < VEHICLE_SMALL and speed[6:].max() < JOINT_SPEED_BOUNDED
@@ -300,21 +318,31 @@ def assess(runs: list, mismatch: str = HEADLINE) -> list:
                  + ("; contact lost at some sample after" if fs["contact_lost_after_touch"]
                     else "; never lost"), **fs)
             stays = fs["in_band_for_s"] >= FORCE_HOLD - 1e-9
-            item("force_settles", "normal force settles to 200 N +- 2% and stays",
-                 bool(stays),
-                 (f"in the band from {fs['t_settle_s']:.2f} s ({fs['settle_after_contact_s']:.2f}"
-                  f" s after contact) to the end ({fs['in_band_for_s']:.2f} s)"
-                  if fs["t_settle_s"] is not None else "never settles in the band")
-                 + f"; peak {fs['peak_force_N']:.1f} N ({fs['overshoot'] * 100:+.1f}%), final "
-                 f"{fs['final_force_N']:.2f} N", **fs)
+            if sampled_span(fc["t"]) < FORCE_MIN_DURATION:
+                not_assessed("force_settles", "normal force settles to 200 N +- 2% and stays",
+                             FORCE_MIN_DURATION, fc["t"])
+            else:
+                item("force_settles", "normal force settles to 200 N +- 2% and stays",
+                     bool(stays),
+                     (f"in the band from {fs['t_settle_s']:.2f} s "
+                      f"({fs['settle_after_contact_s']:.2f} s after contact) to the end "
+                      f"({fs['in_band_for_s']:.2f} s)"
+                      if fs["t_settle_s"] is not None else "never settles in the band")
+                     + f"; peak {fs['peak_force_N']:.1f} N ({fs['overshoot'] * 100:+.1f}%), "
+                     f"final {fs['final_force_N']:.2f} N", **fs)
             item("force_tangent_holds", "tangential position holds after contact",
                  bool(fs["max_tangential_deviation_m"] < TANGENT_HOLD),
                  f"max tangential deviation from the reference after contact "
                  f"{fs['max_tangential_deviation_m'] * 1e3:.3g} mm", **fs)
             final = np.abs(fc["final_xi"])
-            item("force_at_rest", "system at rest at the end", bool(final.max() < REST_SPEED),
-                 f"final max |xi| {final.max():.2e} (bound {REST_SPEED:g})",
-                 final_abs_xi=final.tolist())
+            if sampled_span(fc["t"]) < FORCE_MIN_DURATION:
+                not_assessed("force_at_rest", "system at rest at the end", FORCE_MIN_DURATION,
+                             fc["t"])
+            else:
+                item("force_at_rest", "system at rest at the end",
+                     bool(final.max() < REST_SPEED),
+                     f"final max |xi| {final.max():.2e} (bound {REST_SPEED:g})",
+                     final_abs_xi=final.tolist())
     return out
 
 

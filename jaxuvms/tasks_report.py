@@ -15,7 +15,7 @@ from jaxuvms.tasks import HEADLINE, find_run, summary
 _LABELS = {"TS": "adopted tau_0 = H - k_xi M xi", "TS_PRINTED": "printed tau_0 = -k_xi M xi (4.12)",
            "TS_JT": "plain tau = J^T F (4.3)", "FC": "hybrid force law"}
 _NAMES = ("x", "y", "z", "phi", "theta", "psi", "q1", "q2", "q3")
-_VERDICT = {True: "met", False: "NOT met", None: "reported"}
+_VERDICT = {True: "met", False: "NOT met", None: "no verdict"}  # None: reported or too short
 
 
 def write_tasks_report(result: dict, out: Path) -> list[Path]:

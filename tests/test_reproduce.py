@@ -6,7 +6,13 @@ import pytest
 
 from jaxuvms.control import NN
 from jaxuvms.gains import save_gains
-from jaxuvms.reproduce import JointTaskConfig, run_joint_task
+from jaxuvms.reproduce import (
+    PERIOD,
+    STARTUP_MIN_DURATION,
+    JointTaskConfig,
+    assess_findings,
+    run_joint_task,
+)
 
 
 def _run(label, runs):
@@ -38,3 +44,61 @@ def test_a_bad_gains_file_is_refused_by_name(tmp_path):
 def test_a_missing_gains_file_is_named():
     with pytest.raises(ValueError, match="gains_file: must be an existing file"):
         JointTaskConfig(gains_file="no/such/gains.json").validate()
+
+
+def _synthetic_runs(duration, spacing=0.01):
+    """BS, NN and DL runs of ``duration`` seconds sampled like closed_loop (t = k dt)."""
+    t = np.arange(int(round(duration / spacing))) * spacing
+    runs = []
+    for name, scale in (("BS", 1e-2), ("NN", 1e-3), ("DL", 1e-5)):
+        error = scale * np.sin(2 * np.pi * t / PERIOD)[:, None] * np.ones(9)
+        runs.append({"label": name, "controller": name, "mismatch": "default", "t": t,
+                     "zeta_d": np.zeros((len(t), 9)), "zeta": -error,
+                     "ise": np.sum(error**2, axis=0) * spacing})
+    return runs
+
+
+@pytest.mark.parametrize("duration", [0.02, 1.0, STARTUP_MIN_DURATION - 0.01])
+def test_a_short_run_assesses_what_it_can_and_says_what_it_cannot(duration):
+    """A 1 s run used to fail (zero-size array to reduction operation maximum) after its
+    minutes of computing; every finding now has a verdict or the length it needs."""
+    findings = {f["key"]: f for f in assess_findings(_synthetic_runs(duration),
+                                                      JointTaskConfig(duration=duration))}
+    assert set(findings) == {"bs_steady_state_error", "bs_startup_transient",
+                             "nn_periodic_error", "dl_smallest_errors"}
+    assert findings["bs_startup_transient"]["reproduced"] is None
+    assert findings["bs_startup_transient"]["evidence"].startswith(
+        "not assessed: needs a run of >= 5.5 s, this one covers")
+    assert findings["nn_periodic_error"]["reproduced"] is None
+    assert "needs a run of >= 40 s" in findings["nn_periodic_error"]["evidence"]
+    assert findings["dl_smallest_errors"]["reproduced"] is True
+    assert findings["bs_steady_state_error"]["reproduced"] in (True, False)
+
+
+@pytest.mark.parametrize("spacing", [0.005, 0.01, 0.015])
+def test_the_startup_finding_is_assessed_from_its_stated_minimum(spacing):
+    runs = _synthetic_runs(STARTUP_MIN_DURATION, spacing)
+    (f,) = [f for f in assess_findings(runs, JointTaskConfig()) if f["key"] ==
+            "bs_startup_transient"]
+    assert f["reproduced"] in (True, False) and np.all(np.isfinite(
+        f["numbers"]["oscillation_rms_later_rad"]))
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"duration": float("inf")}, r"^duration: must be in \(0, 3600\] s, got inf$"),
+    ({"duration": 0.01}, r"^duration: must be >= 0.02 s with dt = 0.001 s \(at least 10 steps "
+                         r"and 2 samples at 100 Hz\), got 0.01$"),
+    ({"duration": 0.05, "dt": 0.01}, r"^duration: must be >= 0.1 s with dt = 0.01 s"),
+    ({"dt": 0.0}, r"^dt: must be in \[1e-05, 0.01\] s, got 0.0$"),
+    ({"sample_rate": float("nan")}, r"^sample_rate: must be a finite number > 0 Hz"),
+])
+def test_the_joint_task_configuration_refuses_what_cannot_run(fields, message):
+    with pytest.raises(ValueError, match=message):
+        JointTaskConfig(**fields).validate()
+
+
+def test_the_shortest_accepted_run_holds_two_samples():
+    config = JointTaskConfig(duration=0.02).validate()
+    assert config.n_steps == 20 and config.n_samples == 2
+    assert JointTaskConfig(duration=0.02, dt=0.0015).min_duration == pytest.approx(0.021)
+    assert JointTaskConfig(duration=0.021, dt=0.0015).validate().n_steps == 14

@@ -108,3 +108,46 @@ def test_report_writes_summary_markdown_and_figures(tmp_path):
     assert "side by side" in md and "200 N +- 2%" in md
     if any(n.endswith(".png") for n in names):  # matplotlib present
         assert "fig4_17_force.png" in names and "fig4_02_mappings_side_by_side.png" in names
+
+
+def _cut(run, seconds):
+    """``run`` with its samples before ``seconds`` only."""
+    n = int(round(seconds / 0.01))
+    cut = {k: (v[:n] if isinstance(v, np.ndarray) and v.shape[:1] == T.shape else v)
+           for k, v in run.items()}
+    cut["final_xi"] = cut["xi"][-1]
+    return cut
+
+
+@pytest.mark.parametrize("seconds", [0.02, 0.5, 12.0, 14.99])
+def test_a_short_run_says_which_criteria_need_a_longer_one(seconds):
+    runs = [_cut(_run("triangle", "TS"), seconds),
+            _cut(_run("triangle", "TS_JT", roll_amplitude=0.6), seconds),
+            _cut(_run("force", "FC", force=_first_order_force(t_contact=0.0)), seconds)]
+    items = _by_key(assess(runs))
+    assert items["triangle_at_rest"]["met"] is None
+    assert items["triangle_at_rest"]["evidence"].startswith(
+        "not assessed: needs a run of >= 30 s, this one covers")
+    for key in ("force_settles", "force_at_rest"):
+        assert items[key]["met"] is None and "needs a run of >= 15 s" in items[key]["evidence"]
+    assert items["force_contact"]["met"] is True
+    json.dumps(summary({"config": TasksConfig(duration=seconds), "dtype": "float64",
+                        "runs": runs, "backend": "cpu",
+                        "assessment": {"matched": assess(runs)}}))
+
+
+def test_from_the_stated_minimum_the_criteria_have_verdicts():
+    runs = [_cut(_run("triangle", "TS"), 30.0),
+            _cut(_run("force", "FC", force=_first_order_force(t_contact=5.0)), 15.0)]
+    items = _by_key(assess(runs))
+    for key in ("triangle_at_rest", "force_settles", "force_at_rest"):
+        assert items[key]["met"] in (True, False), key
+
+
+def test_tasks_config_refuses_what_cannot_run():
+    with pytest.raises(ValueError, match=r"^duration: must be in \(0, 3600\] s, got inf$"):
+        TasksConfig(duration=float("inf")).validate()
+    with pytest.raises(ValueError, match=r"^duration: must be >= 0.02 s with dt = 0.001 s"):
+        TasksConfig(duration=0.01).validate()
+    assert TasksConfig(duration=0.02).validate().n_samples == 2
+    assert TasksConfig().n_runs == 8
