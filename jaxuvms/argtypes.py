@@ -121,6 +121,6 @@ def check_memory(nbytes: float, what: str) -> None:
     --duration 60"``, and the message states both sizes."""
     limit = memory_limit()
     if nbytes > limit:
-        raise UsageError(f"{what} needs ~{nbytes / 2**30:.3g} GiB of samples, more than the "
+        raise UsageError(f"{what} needs ~{nbytes / 2**30:.3g} GiB of memory, more than the "
                          f"{limit / 2**30:.3g} GiB allowed ({MEMORY_FRACTION:.0%} of this "
                          f"machine's memory)")

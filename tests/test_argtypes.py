@@ -114,7 +114,7 @@ def test_the_messages_name_what_was_given():
 def test_check_memory_states_both_sizes(monkeypatch):
     monkeypatch.setattr(argtypes, "memory_limit", lambda: 2**30)
     check_memory(2**30, "--members 1")  # at the limit: fine
-    with pytest.raises(UsageError, match=r"^--members 9 needs ~1\.5 GiB of samples, more than "
+    with pytest.raises(UsageError, match=r"^--members 9 needs ~1\.5 GiB of memory, more than "
                                          r"the 1 GiB allowed \(50% of this machine's memory\)$"):
         check_memory(1.5 * 2**30, "--members 9")
 
