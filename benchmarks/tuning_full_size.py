@@ -18,23 +18,23 @@ through the closed loop of the training controller (``DL_SMOOTH`` for DL) with
 3. wall time of the compile and of the run, the forward (loss only) time of the same loss, the
    load average, and that the loss and gradient are finite.
 
-The JSON is rewritten after each stage, so an interrupted run keeps what it measured.
+The JSON (command as run, machine: ``harness.machine``) is rewritten after each stage, so an
+interrupted run keeps what it measured.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
-import sys
 import threading
 import time
 
+import harness
 import numpy as np
 
-# the reduced-size benchmark beside this file: it puts the repository on sys.path and enables
-# float64 before anything imports jaxuvms
-from tuning import HERE, MIB, TARGET_BYTES, _write  # noqa: E402
+# the reduced-size benchmark beside this file: importing it enables float64 before anything
+# imports jaxuvms
+from tuning import HERE, MIB, TARGET_BYTES  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -87,16 +87,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.steps % args.decimation:
         ap.error(f"--steps must be a multiple of --decimation ({args.decimation})")
-    out = {"meta": {"command": " ".join(["python", "benchmarks/tuning_full_size.py"]
-                                        + sys.argv[1:]),
-                    "jax": jax.__version__, "backend": jax.default_backend(),
-                    "platform": platform.platform(), "cpus": os.cpu_count(),
-                    "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-                    "load_average_start": os.getloadavg()},
-           "config": {"controller": args.controller, "members": args.members,
-                      "n_steps": args.steps, "decimation": args.decimation, "dt": 1e-3,
-                      "checkpoint": True, "dtype": "float64",
-                      "training_controller": tune.TRAINING_CONTROLLER[args.controller]}}
+    out = harness.Results(args.out, __file__, argv, config={
+        "controller": args.controller, "members": args.members, "n_steps": args.steps,
+        "decimation": args.decimation, "dt": 1e-3, "checkpoint": True, "dtype": "float64",
+        "training_controller": tune.TRAINING_CONTROLLER[args.controller]})
+    print("[machine]", harness.describe(out["machine"]), flush=True)
     dtype = jnp.float64
     ens = sample_ensemble(default_spec(), np.arange(args.members), dtype)
     nominal = nominal_model(scenario_plant("default", dtype), "default")
@@ -116,23 +111,21 @@ def main(argv=None):
     t0 = time.perf_counter()
     grad = jax.jit(jax.value_and_grad(loss)).lower(z, ens.plant, ens.state0).compile()
     m = grad.memory_analysis()
-    out["xla_memory_analysis"] = {
+    out.add("xla_memory_analysis", {
         "temp_bytes": int(m.temp_size_in_bytes), "argument_bytes": int(m.argument_size_in_bytes),
         "output_bytes": int(m.output_size_in_bytes),
         "temp_gib": m.temp_size_in_bytes / 2**30,
         "fits_2_gib": bool(m.temp_size_in_bytes <= TARGET_BYTES),
-        "compile_s": time.perf_counter() - t0}
+        "compile_s": time.perf_counter() - t0})
     print(f"[xla] temp {m.temp_size_in_bytes / MIB:.1f} MiB, compile "
           f"{out['xla_memory_analysis']['compile_s']:.0f} s", flush=True)
-    _write(args.out, out)
 
     fwd = jax.jit(loss).lower(z, ens.plant, ens.state0).compile()
     t0 = time.perf_counter()
     value_fwd = float(jax.block_until_ready(fwd(z, ens.plant, ens.state0)))
-    out["forward"] = {"s": time.perf_counter() - t0, "loss": value_fwd,
-                      "load_average": os.getloadavg()}
+    out.add("forward", {"s": time.perf_counter() - t0, "loss": value_fwd,
+                        "load_average": os.getloadavg()})
     print(f"[forward] {out['forward']['s']:.1f} s, loss {value_fwd:.6e}", flush=True)
-    _write(args.out, out)
 
     before = rss_bytes()
     with PeakRSS() as peak:
@@ -140,7 +133,7 @@ def main(argv=None):
         value, g = jax.block_until_ready(grad(z, ens.plant, ens.state0))
         seconds = time.perf_counter() - t0
     g = np.asarray(g)
-    out["gradient"] = {
+    out.add("gradient", {
         "s": seconds, "over_forward": seconds / out["forward"]["s"], "loss": float(value),
         "loss_equals_forward": bool(abs(float(value) - value_fwd) <= 1e-12 * abs(value_fwd)),
         "finite": bool(np.all(np.isfinite(g)) and np.isfinite(float(value))),
@@ -150,13 +143,10 @@ def main(argv=None):
         "rss_increase_gib": (peak.peak - before) / 2**30,
         "rss_peak_gib": peak.peak / 2**30,
         "fits_2_gib": bool(peak.peak - before <= TARGET_BYTES),
-        "load_average": os.getloadavg()}
+        "load_average": os.getloadavg()})
     print(f"[gradient] {seconds:.1f} s ({out['gradient']['over_forward']:.2f}x forward), "
           f"RSS +{(peak.peak - before) / MIB:.1f} MiB (peak {peak.peak / MIB:.1f} MiB), "
           f"finite {out['gradient']['finite']}", flush=True)
-    out["meta"]["load_average_end"] = os.getloadavg()
-    out["meta"]["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-    _write(args.out, out)
 
 
 if __name__ == "__main__":
