@@ -450,9 +450,9 @@ def main(argv=None) -> int:
           f"p99 {r['cycle_ms']['p99']:.2f} ms; start lateness median "
           f"{r['late_ms']['median']:.3f} ms, p99 {r['late_ms']['p99']:.3f} ms; "
           f"{r['overruns']} overruns, {r['retries']} retries")
-    result.add("formula", ("T = N (10 us (8 + 6 + n) + 20 us + 2 us RDT + L) + 10 us B_sync + "
-                         "T_host; N = 4, n = 6, B_sync = 20 (goal, L=2) or 36 (torque mode, "
-                         "L=6)"))
+    result.add("formula", "T = N (10 us (8 + 6 + n) + 20 us + 2 us RDT + L) + 10 us B_sync + "
+                          "T_host; N = 4, n = 6, B_sync = 20 (goal, L=2) or 36 (torque mode, "
+                          "L=6)")
     return _write(result, args.out)
 
 
