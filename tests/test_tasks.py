@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from jaxuvms.tasks import TasksConfig, assess, ee_error_stats, force_stats, summary
+from jaxuvms import tasks_report
 from jaxuvms.tasks_report import write_tasks_report
 
 T = np.arange(3000) * 0.01  # 30 s at 100 Hz
@@ -151,3 +152,17 @@ def test_tasks_config_refuses_what_cannot_run():
         TasksConfig(duration=0.01).validate()
     assert TasksConfig(duration=0.02).validate().n_samples == 2
     assert TasksConfig().n_runs == 8
+
+
+def test_the_report_of_a_two_sample_run_is_complete(tmp_path, monkeypatch):
+    monkeypatch.setattr(tasks_report, "pyplot", lambda: None)  # the text only, fast
+    runs = [_cut(_run("triangle", k), 0.02) for k in ("TS", "TS_PRINTED", "TS_JT")] + [
+        _cut(_run("force", "FC", force=_first_order_force(t_contact=0.0)), 0.02)]
+    config = TasksConfig(duration=0.02, mismatches=("matched",))
+    written = write_tasks_report({"config": config, "dtype": "float64", "runs": runs,
+                                  "backend": "cpu", "assessment": {"matched": assess(runs)}},
+                                 tmp_path)
+    assert {"tasks_summary.json", "tasks_report.md"} <= {p.name for p in written}
+    md = (tmp_path / "tasks_report.md").read_text()
+    assert ("vehicle and joint velocities ~ 0 at the end: **no verdict**. not assessed: needs a "
+            "run of >= 30 s, this one covers 0.02 s.") in md
