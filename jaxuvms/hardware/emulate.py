@@ -2,7 +2,33 @@
 
 Prints the port path as the first line of stdout, then serves until interrupted (Ctrl-C), so
 any Dynamixel tool (the SDK, Dynamixel Wizard via a pty link, ``ServoBus``) can be tried
-against it: ``jaxuvms emulate`` in one shell, ``PortHandler("/dev/pts/N")`` in another.
+against it: ``jaxuvms emulate`` in one shell, ``PortHandler("/dev/pts/N")`` in another. Every
+option is checked when parsed (exit status 2 and one line naming the option and its range).
+
+Serving (:class:`~jaxuvms.hardware.virtual.PtyServer`): one thread blocks in ``select`` on the
+pty and stamps what it reads on arrival; another parses it at those times, steps the servos
+(plain Python, no JAX) and answers. Nothing ticks while the servos are at rest. Measured on
+the 2-core machine of this repository, background load average 11-14 (other jobs):
+
+* idle CPU (``/proc/<pid>/stat`` utime + stime over 10 s, 5 s after start): 13.8 % of a core
+  before (it woke every 10 ms to compute 10 servo ticks), 0 ticks of 10 ms now;
+* read latency (``python benchmarks/emulator_latency.py``: arrival stamp minus the client's
+  time after its ``write``; 500 SYNC_WRITEs 2 ms apart): median 0.02 ms, p99 0.5 ms, max
+  2.3 ms; with ``--load 2`` (two busy processes) p99 18 ms, max 28 ms (before: max 3.4 ms and
+  1.5 s, the reads waiting behind the parsing);
+* 1000 back to back (``--gap-ms 0 --packets 1000``): all parsed, max 11 ms, with ``--load 2``
+  max 57 ms; the SDK (``--client sdk``) with ``--load 2``: all 1000, max 71 ms. Before, 3, 552
+  and 360 of them were lost: the 100 ms inter-byte rule was applied at read time, so a packet
+  split across two reads with a slow parse between them was taken for a cut one.
+
+What remains: (1) a client that flushes its output before each write (pyserial
+``reset_output_buffer``, ``tcflush(TCOFLUSH)``; ``--client flush``) loses packets the kernel
+has not yet passed from the pty's buffer to its reader: 0-57 of 500 written 2 ms apart, 63 of
+500 back to back, before and after alike, however promptly the emulator reads (the kernel
+hands bytes over from a worker thread). The emulator counts such flushes (packet mode) and
+warns when it stops; use a client that does not flush output, or keep writes that need no
+answer followed by a read. (2) Under load a reply can wait for the GIL and the scheduler:
+the tens of ms above, close to the SDK's own 34 ms read timeout.
 """
 
 from __future__ import annotations
