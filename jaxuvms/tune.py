@@ -104,6 +104,13 @@ written out. The margin is an argument of the compiled loss, so this costs no co
 Searching with that margin from the start does worse: at the defaults it sets the full slope
 on all nine constraints (``benchmarks/README.md``, "L-BFGS beside Adam").
 
+Checks before any work (``TuneConfig.validate``, ``cmd_tune``): every number finite and inside
+``FIELD_RANGES`` (the command line's options use the same ranges); sizes whose checkpointed
+gradient or held-out trajectories would need more than ``argtypes.memory_limit`` (half the
+machine's memory; ``memory_estimate``, ``check_fits_memory``) refused, naming the limit; ``--out`` proven writable; and on ``--resume``
+every state file the run would read compared with the new configuration (``check_resume``:
+each differing field named, saved value -> new value), before anything is sampled or compiled.
+
 Cost is counted in forward-rollout equivalents: one evaluation of the ensemble loss (all
 members) is 1; one gradient evaluation is ``grad_cost_ratio`` = (time of value-and-gradient) /
 (time of the forward loss), both measured on the compiled functions in the same run
@@ -116,9 +123,11 @@ import argparse
 import functools
 import hashlib
 import json
+import numbers
 import pickle
 import sys
 import time
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -127,6 +136,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms import argtypes
+from jaxuvms.argtypes import UsageError, number, writable_folder
 from jaxuvms.control import ALL_CONTROLLERS, joint_task, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields, with_fields
 from jaxuvms.dynamics import DEFAULT_DT, mass_matrix
@@ -167,6 +178,76 @@ DIVERGED_PENALTY = 10.0  # default losses charged to a diverged member
 HELD_OUT_OFFSET = 1_000_000  # held-out members: indices HELD_OUT_OFFSET + arange(n)
 FORMAT = "jaxuvms-tune-state/1"
 EFFORT_RTOL = 1e-9  # "not raised": tuned/default RMS effort <= 1 + this (rounding of equal gains)
+MAX_DURATION = 3600.0  # s: the longest horizon (a default run uses 1-15 s)
+# (low, high, options of argtypes.number) of every numeric TuneConfig field, finite bounds all:
+# TuneConfig.validate and the command line's options (--members for members, ...) both check them
+FIELD_RANGES = {
+    "members": (1, 100_000, {"integer": True}),
+    "held_out_members": (1, 100_000, {"integer": True}),
+    "duration": (0, MAX_DURATION, {"low_open": True, "unit": "s"}),
+    "dt": (0, DEFAULT_DT, {"low_open": True, "unit": "s"}),  # BS/DL need dt <= 1 ms (SPEC 5)
+    "iterations": (0, 10_000, {"integer": True}),
+    "learning_rate": (0, 10, {"low_open": True}),
+    "lbfgs_first_step": (0, 2, {"low_open": True}),
+    "polish_iterations": (0, 10_000, {"integer": True}),
+    "clip_norm": (0, 1e6, {"low_open": True}),
+    "cvar": (0, 1, {"high_open": True}),
+    "effort_weight": (0, 1e6, {}),
+    "effort_margin": (0, 1, {"high_open": True}),
+    "effort_smoothing": (0, 1, {"high_open": True}),
+    "cmaes_budget": (0, 100_000, {"unit": "rollout equivalents"}),
+    "cmaes_sigma0": (0, 10, {"low_open": True}),
+    "seed": (0, 2**32 - 2, {"integer": True}),  # CMA-ES draws with seed + 1 < 2^32
+    "decimation": (1, 100_000, {"integer": True}),
+}
+# bytes of the compiled value-and-gradient's buffers per training member: a fixed part (one
+# step's rematerialised residuals) and a part per checkpoint slot (memory_estimate), rounded up
+# from XLA's memory_analysis (float64, CPU): NN 207 kB + 580 B per slot (2 members, 1 s and 20 s
+# at decimation 100, 2026-12-17), DL 159 kB + 810 B (8 x 1000 and 256 x 20 000 steps at
+# decimation 50, benchmarks/README.md, "Memory of the tuning gradient"). Per held-out member and
+# sample of its kept trajectory: zeta, xi, reference, tau (9 each), output and contact force (3)
+GRADIENT_MEMBER_BYTES = 256 * 1024
+GRADIENT_SLOT_BYTES = 1024
+SAMPLE_BYTES = (4 * 9 + 3 + 3) * 8
+
+
+def field_number(name: str):
+    """The ``argtypes.number`` parser of TuneConfig field ``name`` (``FIELD_RANGES``)."""
+    low, high, options = FIELD_RANGES[name]
+    return number(low, high, **options)
+
+
+def memory_estimate(config) -> dict:
+    """Estimated bytes of the largest buffers of a run of ``config``, before anything compiles.
+
+    ``gradient``: the checkpointed value-and-gradient keeps per training member one step's
+    residuals and one carry per sample block plus, inside the block being differentiated, one
+    per step (README, ``closed_loop``): ``members (GRADIENT_MEMBER_BYTES + (n_steps /
+    decimation + decimation) GRADIENT_SLOT_BYTES)``. ``samples``: a held-out evaluation keeps
+    every member's sampled trajectory, ``held_out_members (n_steps / decimation)
+    SAMPLE_BYTES``."""
+    blocks = config.n_steps // config.decimation
+    slots = blocks + config.decimation
+    return {"gradient": float(config.members) * (GRADIENT_MEMBER_BYTES
+                                                 + slots * GRADIENT_SLOT_BYTES),
+            "samples": float(config.held_out_members) * blocks * SAMPLE_BYTES}
+
+
+def check_fits_memory(config) -> None:
+    """Refuse sizes whose estimated buffers (``memory_estimate``) exceed what a run may take
+    (``argtypes.memory_limit``), naming the fields that set them and the limit."""
+    limit = argtypes.memory_limit()
+    need = memory_estimate(config)
+    gib = 2.0 ** 30
+    for field, key, buffer in (("members", "gradient", "the gradient needs"),
+                               ("held_out_members", "samples", "the held-out trajectories need")):
+        if need[key] > limit:
+            raise ValueError(
+                f"{field} x duration: {buffer} ~{need[key] / gib:.3g} GiB, more than the "
+                f"{limit / gib:.3g} GiB allowed ({argtypes.MEMORY_FRACTION:.0%} of this "
+                f"machine's memory) for {getattr(config, field)} members x {config.duration:g} s "
+                f"at decimation {config.decimation}; use fewer --{field.replace('_', '-')} or a "
+                "shorter --duration")
 
 
 def lambda_min_along_joint_task(nominal, dt=DEFAULT_DT, duration=20.0, samples=81) -> float:
@@ -301,41 +382,34 @@ class TuneConfig:
         return TASKS[TASK_OF[self.controller]]
 
     def validate(self):
+        """Refuse a config that cannot run or cannot finish, naming the field: an unknown
+        controller or method, a number that is not finite or outside ``FIELD_RANGES`` (the
+        command line's ranges, checked by the same parser), a horizon shorter than 10 samples,
+        or sizes whose rollouts cannot fit in memory (``check_fits_memory``)."""
         if self.controller not in TUNED_FIELDS:
             raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got "
                              f"{self.controller!r}")
-        checks = [
-            ("members", isinstance(self.members, int) and 1 <= self.members <= 100_000,
-             "an integer in [1, 100000]"),
-            ("held_out_members", isinstance(self.held_out_members, int)
-             and 1 <= self.held_out_members <= 100_000, "an integer in [1, 100000]"),
-            ("dt", 0 < self.dt <= 1e-3, "in (0, 0.001] s (BS/DL need dt <= 1 ms, SPEC §5)"),
-            ("duration", self.duration >= 10 * self.decimation * self.dt,
-             f">= {10 * self.decimation * self.dt:g} s (10 samples)"),
-            ("iterations", isinstance(self.iterations, int) and self.iterations >= 0,
-             "an integer >= 0"),
-            ("methods", self.methods is not None and len(self.methods) >= 1
-             and set(self.methods) <= set(GRADIENT_METHODS)
-             and len(set(self.methods)) == len(self.methods),
-             f"one or more of {GRADIENT_METHODS}, each once"),
-            ("learning_rate", 0 < self.learning_rate <= 10, "in (0, 10]"),
-            ("lbfgs_first_step", 0 < self.lbfgs_first_step <= 2, "in (0, 2]"),
-            ("polish_iterations", isinstance(self.polish_iterations, int)
-             and self.polish_iterations >= 0, "an integer >= 0"),
-            ("clip_norm", self.clip_norm > 0, "> 0"),
-            ("cvar", 0 <= self.cvar < 1, "in [0, 1)"),
-            ("effort_weight", self.effort_weight >= 0, ">= 0"),
-            ("effort_margin", 0 <= self.effort_margin < 1, "in [0, 1)"),
-            ("effort_smoothing", 0 <= self.effort_smoothing < 1, "in [0, 1)"),
-            ("cmaes_budget", self.cmaes_budget is None or self.cmaes_budget >= 0,
-             "None (equal to Adam's) or >= 0 rollout equivalents"),
-            ("cmaes_sigma0", self.cmaes_sigma0 > 0, "> 0"),
-            ("decimation", isinstance(self.decimation, int) and self.decimation >= 1,
-             "an integer >= 1"),
-        ]
-        for name, ok, allowed in checks:
-            if not ok:
-                raise ValueError(f"{name}: must be {allowed}, got {getattr(self, name)!r}")
+        for name in FIELD_RANGES:
+            value = getattr(self, name)
+            if name == "cmaes_budget" and value is None:  # None: the gradient methods' budget
+                continue
+            kind = numbers.Integral if FIELD_RANGES[name][2].get("integer") else numbers.Real
+            typed = isinstance(value, kind) and not isinstance(value, bool)
+            try:  # the command line's parser; "?" (refused by it) for a value of another type
+                field_number(name)(str(value) if typed else "?")
+            except argparse.ArgumentTypeError as exc:  # its range text, with the value given
+                allowed = str(exc).rsplit(", got ", 1)[0]
+                raise ValueError(f"{name}: {allowed}, got {value!r}") from None
+        if not (self.methods is not None and len(self.methods) >= 1
+                and set(self.methods) <= set(GRADIENT_METHODS)
+                and len(set(self.methods)) == len(self.methods)):
+            raise ValueError(f"methods: must be one or more of {GRADIENT_METHODS}, each once, got "
+                             f"{self.methods!r}")
+        shortest = 10 * self.decimation * self.dt
+        if self.duration < shortest:
+            raise ValueError(f"duration: must be >= {shortest:g} s (10 samples of decimation "
+                             f"{self.decimation}), got {self.duration!r}")
+        check_fits_memory(self)
         return self
 
     @property
@@ -343,13 +417,65 @@ class TuneConfig:
         n = int(round(self.duration / self.dt))
         return n - n % self.decimation
 
-    def fingerprint(self) -> str:
-        """Hash of what determines the iterates; ``iterations``, ``cmaes_budget``, ``methods``
-        and ``polish_iterations`` excluded, so a resumed run may also be extended or run
-        another method (resume refuses any other change)."""
+    def resume_fields(self) -> dict:
+        """What determines the iterates, as JSON values: every field but ``iterations``,
+        ``cmaes_budget``, ``methods`` and ``polish_iterations``, so a resumed run may also be
+        extended or run another method (resume refuses any other change)."""
         d = asdict(self)
         del d["iterations"], d["cmaes_budget"], d["methods"], d["polish_iterations"]
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+        return json.loads(json.dumps(d))
+
+    def fingerprint(self) -> str:
+        """Hash of ``resume_fields``."""
+        return hashlib.sha256(json.dumps(self.resume_fields(), sort_keys=True).encode()
+                              ).hexdigest()[:16]
+
+
+def state_path(out, controller: str, part: str) -> Path:
+    """The state file of ``part`` (a gradient method, ``cmaes`` or ``polish``) in ``out``."""
+    return Path(out) / f"{controller}_{part}_state.npz"
+
+
+def state_header(config: TuneConfig) -> dict:
+    """The arrays every state file starts with: format, fingerprint, the resume fields (JSON)."""
+    return {"format": np.asarray(FORMAT), "fingerprint": np.asarray(config.fingerprint()),
+            "config": np.asarray(json.dumps(config.resume_fields(), sort_keys=True))}
+
+
+def load_state(path: Path, config: TuneConfig):
+    """The saved arrays of ``path`` (``np.load``, lazy) if it is a state file of ``config``,
+    else ValueError naming the file and each differing field (``field: saved -> new``)."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        saved_format = str(data["format"]) if "format" in data.files else None
+        saved_fingerprint = str(data["fingerprint"]) if "fingerprint" in data.files else None
+        saved = json.loads(str(data["config"])) if "config" in data.files else None
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"resume: cannot read {path} ({exc}); delete it or use a new "
+                         "--out") from None
+    if saved_format != FORMAT:
+        raise ValueError(f"resume: {path} is not a {FORMAT} state file (format "
+                         f"{saved_format!r})")
+    if saved_fingerprint == config.fingerprint():
+        return data
+    if saved is None:  # written before the configuration was saved with the state
+        what = f"fingerprint {saved_fingerprint} -> {config.fingerprint()}"
+    else:
+        new = config.resume_fields()
+        what = "; ".join(f"{k}: {saved.get(k)!r} -> {v!r}" for k, v in new.items()
+                         if saved.get(k) != v)
+    raise ValueError(f"resume: {path} belongs to another tuning configuration ({what}); use a "
+                     "new --out or the same options")
+
+
+def check_resume(configs: list, out) -> None:
+    """Every state file in ``out`` that a resumed run of ``configs`` would read belongs to its
+    configuration (``load_state``); checked before anything is sampled or compiled."""
+    for config in configs:
+        for part in (*config.methods, "cmaes", "polish"):
+            path = state_path(out, config.controller, part)
+            if path.exists():
+                load_state(path, config)
 
 
 class Problem(NamedTuple):
@@ -542,8 +668,7 @@ def run_adam(problem: Problem, grad, fwd, state_path: Path, resume=False, log=Tr
         hist["finite"].append(bool(np.isfinite(gnorm) and np.isfinite(float(loss))))
         leaves = jax.tree_util.tree_leaves(opt_state)
         _save_npz(state_path, {
-            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
-            "iteration": np.asarray(k + 1),
+            **state_header(cfg), "iteration": np.asarray(k + 1),
             **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)},
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
@@ -565,11 +690,7 @@ def _adam_step(opt, g, opt_state, z):
 
 
 def _load_adam(path: Path, cfg: TuneConfig, template_state, dtype):
-    data = np.load(path, allow_pickle=False)
-    if str(data["format"]) != FORMAT or str(data["fingerprint"]) != cfg.fingerprint():
-        raise ValueError(f"resume: {path} belongs to another tuning configuration "
-                         "(controller, members, duration, iterations or optimiser settings "
-                         "differ); use a new --out or the same options")
+    data = load_state(path, cfg)
     leaves, treedef = jax.tree_util.tree_flatten(template_state)
     restored = [jnp.asarray(data[f"opt_{i}"], jnp.asarray(x).dtype) for i, x in enumerate(leaves)]
     opt_state = jax.tree_util.tree_unflatten(treedef, restored)
@@ -620,11 +741,7 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
             hist[key].append(v)
 
     if resume and state_path.exists():
-        data = np.load(state_path, allow_pickle=False)
-        if str(data["format"]) != FORMAT or str(data["fingerprint"]) != cfg.fingerprint():
-            raise ValueError(f"resume: {state_path} belongs to another tuning configuration "
-                             "(controller, members, duration or optimiser settings differ); "
-                             "use a new --out or the same options")
+        data = load_state(state_path, cfg)
         st = lbfgs.LbfgsState(*(data[f"state_{f}"] for f in lbfgs.LbfgsState._fields))
         st = st._replace(f=float(st.f), values=int(st.values), gradients=int(st.gradients),
                          converged=bool(st.converged))
@@ -641,7 +758,7 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
         if st.gradients > hist["gradients"][-1]:  # a new iterate (else the search failed)
             record(st)
         _save_npz(state_path, {
-            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
+            **state_header(cfg),
             **{f"state_{f}": np.asarray(v) for f, v in zip(st._fields, st)},
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
@@ -692,9 +809,7 @@ def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=Fal
     hist = {"evaluations": [], "best_loss": [], "generation_best": [], "best_z": []}
     best = (np.inf, z0)
     if resume and state_path.exists():
-        data = np.load(state_path, allow_pickle=False)
-        if str(data["fingerprint"]) != cfg.fingerprint():
-            raise ValueError(f"resume: {state_path} belongs to another tuning configuration")
+        data = load_state(state_path, cfg)
         es, rng_state = pickle.loads(data["es"].tobytes())
         np.random.set_state(rng_state)  # cma samples from NumPy's global generator
         hist = {key: list(data[f"hist_{key}"]) for key in hist}
@@ -716,7 +831,7 @@ def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=Fal
         hist["generation_best"].append(losses[i])
         hist["best_z"].append(best[1])
         _save_npz(state_path, {
-            "format": np.asarray(FORMAT), "fingerprint": np.asarray(cfg.fingerprint()),
+            **state_header(cfg),
             "es": np.frombuffer(pickle.dumps((es, np.random.get_state())), np.uint8),
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
@@ -824,11 +939,11 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
               f" s: one gradient = {ratio:.2f} rollout equivalents (compile {cost['forward_compile_s']:.0f}"
               f" + {cost['gradient_compile_s']:.0f} s)", file=sys.stderr, flush=True)
     runners = {"adam": run_adam, "lbfgs": run_lbfgs}
-    hists = {m: runners[m](problem, grad, fwd, out / f"{name}_{m}_state.npz", resume, log)
+    hists = {m: runners[m](problem, grad, fwd, state_path(out, name, m), resume, log)
              for m in config.methods}
     spent = {m: float(method_spent(m, h, ratio)) for m, h in hists.items()}
     budget = max(spent.values()) if config.cmaes_budget is None else config.cmaes_budget
-    cmaes = (run_cmaes(problem, fwd, budget, out / f"{name}_cmaes_state.npz", resume, log)
+    cmaes = (run_cmaes(problem, fwd, budget, state_path(out, name, "cmaes"), resume, log)
              if budget > 0 else None)
     best_z = {m: best_iterate(m, h) for m, h in hists.items()}
     finals = {m: float(np.nanmin(method_losses(m, h))) for m, h in hists.items()}
@@ -856,7 +971,7 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
                 "fraction_of_cmaes_equivalents": None if reach is None else reach / cma_total,
                 "meets_quarter_budget": reach is not None and reach <= 0.25 * cma_total})
     factors = {m: evals["default"]["mean_ise"] / evals[m]["mean_ise"] for m in hists}
-    polished = polish(problem, grad, fwd, best_z[tuned_method], out / f"{name}_polish_state.npz",
+    polished = polish(problem, grad, fwd, best_z[tuned_method], state_path(out, name, "polish"),
                       resume, log)
     z_tuned, tuned_key = best_z[tuned_method], tuned_method
     if polished is not None:  # every accepted step lowered the strict loss: the last is best
@@ -907,11 +1022,15 @@ def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64, tas
 
 
 def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
-    """Tune every config's controller; write gains.json, curves, report and tune.json."""
+    """Tune every config's controller; write gains.json, curves, report and tune.json. With
+    ``resume``, the state files in ``out`` are checked against ``configs`` first
+    (``check_resume``)."""
     from jaxuvms.gains import save_gains
     from jaxuvms.tune_report import write_tune_report
 
     out = Path(out)
+    if resume:
+        check_resume(configs, out)
     results = []
     for config in configs:
         _, train, held_out = tuning_ensembles(config.members, config.held_out_members,
@@ -932,6 +1051,8 @@ def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
 
 
 def cmd_tune(args) -> int:
+    """``jaxuvms tune``: the options, the output folder and, with ``--resume``, the saved
+    states are checked before anything is sampled or compiled; a bad one is a ``UsageError``."""
     jax.config.update("jax_enable_x64", True)
     controllers = args.controller or list(DEFAULT_CONTROLLERS)
     try:
@@ -945,13 +1066,12 @@ def cmd_tune(args) -> int:
                               seed=args.seed).validate()
                    for c in controllers]
     except ValueError as exc:
-        print(f"jaxuvms tune: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
+    out = writable_folder(args.out)
     try:
-        done = run_tune(configs, Path(args.out), resume=args.resume)
+        done = run_tune(configs, out, resume=args.resume)
     except ValueError as exc:  # e.g. a state file of another configuration
-        print(f"jaxuvms tune: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
     for r in done["results"]:
         cma = r["comparison"]["cmaes"]
         ev, per = r["held_out"], r["held_out_ise_reduction_per_method"]
@@ -977,29 +1097,9 @@ def cmd_tune(args) -> int:
     return 0
 
 
-def _fraction(text):
-    value = float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
-    return value
-
-
 def add_tune_parser(subparsers) -> None:
-    """Register ``tune`` on an ``argparse`` subparsers object."""
-    from jaxuvms.cli import _positive_float, _positive_int
-
-    def nonneg_int(text):
-        value = int(text)
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-        return value
-
-    def nonneg_float(text):
-        value = float(text)
-        if not value >= 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-        return value
-
+    """Register ``tune`` on an ``argparse`` subparsers object; every number is checked by its
+    field's ``FIELD_RANGES`` (``field_number``)."""
     d = TuneConfig()
     per = "; ".join(f"{c} {v['iterations']}" for c, v in CONTROLLER_DEFAULTS.items())
     horizons = "; ".join(f"{c} {v['duration']:g} s" for c, v in CONTROLLER_DEFAULTS.items())
@@ -1012,38 +1112,41 @@ def add_tune_parser(subparsers) -> None:
                         + ", ".join(f"{c} {t}" for c, t in TASK_OF.items())
                         + f"; default {' and '.join(DEFAULT_CONTROLLERS)}. On an idle 2-core "
                           "machine a default run takes about: " + DEFAULT_RUN_TIMES)
-    p.add_argument("--iterations", type=nonneg_int, default=None,
+    p.add_argument("--iterations", type=field_number("iterations"), default=None,
                    help=f"iterations of each gradient method (default per controller: {per})")
     p.add_argument("--method", action="append", choices=GRADIENT_METHODS,
                    help="gradient method (repeatable): adam (optax, fixed step) or lbfgs "
                         "(L-BFGS, steps from a forward-only line search); default per "
                         "controller: " + "; ".join(f"{c} {'+'.join(v['methods'])}"
                                                    for c, v in CONTROLLER_DEFAULTS.items()))
-    p.add_argument("--members", type=_positive_int, default=d.members,
+    p.add_argument("--members", type=field_number("members"), default=d.members,
                    help=f"training ensemble size (default {d.members})")
-    p.add_argument("--held-out-members", type=_positive_int, default=d.held_out_members,
+    p.add_argument("--held-out-members",
+                   type=field_number("held_out_members"), default=d.held_out_members,
                    help=f"held-out ensemble size (default {d.held_out_members})")
-    p.add_argument("--duration", type=_positive_float, default=None,
+    p.add_argument("--duration", type=field_number("duration"), default=None,
                    help=f"rollout horizon in s (default per controller: {horizons})")
-    p.add_argument("--learning-rate", type=_positive_float, default=d.learning_rate,
+    p.add_argument("--learning-rate", type=field_number("learning_rate"), default=d.learning_rate,
                    help=f"Adam step in z units (default {d.learning_rate:g})")
-    p.add_argument("--polish-iterations", type=nonneg_int, default=d.polish_iterations,
+    p.add_argument("--polish-iterations",
+                   type=field_number("polish_iterations"), default=d.polish_iterations,
                    help="L-BFGS iterations on the strict effort penalty from the chosen iterate "
                         "when it uses more effort than allowed on the training ensemble "
                         f"(default {d.polish_iterations}; 0: none)")
-    p.add_argument("--lbfgs-first-step", type=_positive_float, default=d.lbfgs_first_step,
+    p.add_argument("--lbfgs-first-step",
+                   type=field_number("lbfgs_first_step"), default=d.lbfgs_first_step,
                    help="L-BFGS: largest entry of its first step in z units (default "
                         f"{d.lbfgs_first_step:g})")
-    p.add_argument("--cvar", type=_fraction, default=d.cvar,
+    p.add_argument("--cvar", type=field_number("cvar"), default=d.cvar,
                    help="0: mean ISE (default); in (0, 1): CVaR of the members' ISE at that level")
-    p.add_argument("--effort-margin", type=_fraction, default=d.effort_margin,
+    p.add_argument("--effort-margin", type=field_number("effort_margin"), default=d.effort_margin,
                    help="penalise RMS effort above (1 - margin) x the defaults' (default "
                         f"{d.effort_margin:g}; e.g. {d.effort_smoothing:g}, the penalty's "
                         "rounding, puts the whole rounded corner below the defaults' effort)")
-    p.add_argument("--cmaes-budget", type=nonneg_float, default=None,
+    p.add_argument("--cmaes-budget", type=field_number("cmaes_budget"), default=None,
                    help="CMA-ES budget in forward-rollout equivalents (default: "
                         "the largest spent by a gradient method; 0 skips it)")
-    p.add_argument("--seed", type=int, default=d.seed, help="CMA-ES seed")
+    p.add_argument("--seed", type=field_number("seed"), default=d.seed, help="CMA-ES seed")
     p.add_argument("--out", default="runs/tune", help="folder for gains.json, curves, report")
     p.add_argument("--resume", action="store_true",
                    help="continue from the state files in --out (same options required)")

@@ -10,8 +10,8 @@ from jaxuvms.cli import main
 @pytest.mark.parametrize("argv, message", [
     (["--duration", "0.5"], "duration: must be >= 1 s"),
     (["--cvar", "0.95", "--controller", "BS"], "invalid choice: 'BS'"),
-    (["--members", "0"], "must be >= 1"),
-    (["--cmaes-budget", "-1"], "must be >= 0"),
+    (["--members", "0"], "argument --members: must be in [1, 100000], got 0"),
+    (["--cmaes-budget", "-1"], "argument --cmaes-budget: must be in [0, 100000] rollout"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys):
     try:
