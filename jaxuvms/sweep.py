@@ -39,7 +39,8 @@ with the same numbers (bit for bit) as an uninterrupted one. A chunk file that c
 in a ``ChunkWarning`` and recomputed; one without a checksum (written before they existed, its
 bytes verified by the zip's CRC-32) is used and rewritten with one. A folder whose manifest
 differs (another task included) is refused with a ``ValueError`` naming the differing entries,
-and a folder that holds a sweep is never overwritten without ``resume``. A folder that holds
+and a folder that holds a sweep is continued only with ``resume`` (or by the processes of one
+split sweep, ``process_count > 1``, which share it as they start). A folder that holds
 no chunk holds no results: it takes any sweep, with or without ``resume``, whose manifest
 replaces the old one when its first chunk is saved.
 
@@ -258,10 +259,11 @@ class _RunFolder:
     earlier (bad draws, a failing compile, Ctrl-C) leaves the folder as it was. A folder whose
     manifest has no chunk beside it holds no results: any sweep may take it (resume or not),
     its manifest replaced when the new sweep saves its first chunk. A folder with chunks is
-    continued only with ``resume`` and an identical manifest.
+    continued only with ``resume`` and an identical manifest (``shared``: the processes of one
+    split sweep, started together, take the folder without ``resume``).
     """
 
-    def __init__(self, out: Path, doc: dict, resume: bool):
+    def __init__(self, out: Path, doc: dict, resume: bool, shared: bool = False):
         self.out, self.doc = out, doc
         self.path = out / "manifest.json"
         has_chunks = any((out / "chunks").glob("*/chunk_*.npz"))
@@ -278,7 +280,7 @@ class _RunFolder:
             if old is None:
                 raise ValueError(f"out: {out} holds chunk files but no manifest.json, so "
                                  "what they are cannot be told: choose another folder")
-            if not resume:
+            if not (resume or shared):
                 raise ValueError(f"out: {out} already holds a sweep (manifest.json); pass "
                                  "resume (--resume) to continue it, or choose another folder")
             diffs = _manifest_differences(old.get("identity", {}), _normalised(doc))
@@ -426,7 +428,8 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     dtype = jnp.dtype(config.dtype)
     params = _controller_params(config, gains)
     doc = manifest(config, spec, params)
-    folder = None if out is None else _RunFolder(Path(out), doc, resume)
+    folder = None if out is None else _RunFolder(Path(out), doc, resume,
+                                                 shared=process_count > 1)
 
     devices = list(jax.local_devices() if devices is None else devices)
     mesh = jax.sharding.Mesh(np.array(devices), ("members",))

@@ -241,7 +241,9 @@ class UncertaintySpec:
     @classmethod
     def from_dict(cls, d: dict) -> "UncertaintySpec":
         """From ``{"seed", "method", "lhs_block", "factors": [{...}, ...]}`` (TOML: ``factor``
-        as an array of tables is accepted too); unknown keys raise ``ValueError``."""
+        as an array of tables is accepted too). Every bad entry (unknown key, wrong type, nan,
+        out of range) raises ``ValueError`` naming its path and what is allowed, e.g.
+        ``factors[3].low: must be a number, got 'abc'``."""
         if not isinstance(d, dict):
             raise ValueError(f"spec: must be a table/dict, got {type(d).__name__}")
         d = dict(d)

@@ -88,6 +88,22 @@ def test_a_folder_without_chunks_takes_any_sweep(tmp_path, direct):
         run_sweep(CONFIG, other, out=out, progress=False)
 
 
+def test_processes_of_a_split_sweep_share_the_folder_without_resume(tmp_path, direct):
+    """The processes of one sweep start together (same command on every host): the one that
+    starts after another saved a chunk joins it; a single process still needs resume."""
+    out = tmp_path / "sweep"
+    run_sweep(CONFIG, SPEC, out=out, process_index=0, process_count=2, progress=False)
+    run_sweep(CONFIG, SPEC, out=out, process_index=1, process_count=2, progress=False)
+    with pytest.raises(ValueError, match="already holds a sweep"):
+        run_sweep(CONFIG, SPEC, out=out, progress=False)
+    with pytest.raises(ValueError, match=r"resume: .* holds a different sweep"):
+        run_sweep(CONFIG, default_spec(seed=4), out=out, process_index=1, process_count=2,
+                  progress=False)
+    merged = run_sweep(CONFIG, SPEC, out=out, resume=True, max_chunks=0, progress=False)
+    assert merged["complete"]
+    assert_identical(merged["members"]["BS"], direct)
+
+
 def test_chunks_without_a_manifest_are_refused(tmp_path):
     out = tmp_path / "sweep"
     run_sweep(CONFIG, SPEC, out=out, max_chunks=1, progress=False)
