@@ -711,7 +711,8 @@ class PtyServer:
             self.error = error
         if not self._stop.is_set():
             self._stop.set()
-            os.write(self._wake_w, b"x")
+            if self._wake_w >= 0:  # started
+                os.write(self._wake_w, b"x")
         with self._arrived:
             self._arrived.notify()
 

@@ -212,3 +212,12 @@ def test_client_output_flushes_are_counted():
         assert server.client_output_flushes == 3
         assert server.bytes_read == 3 * len(p.build_action())
     assert bus.packets == [p.build_action()] * 3
+
+
+def test_stop_without_start_and_twice_is_harmless():
+    server = PtyServer(VirtualBus(IDS))
+    server.stop()
+    server.start()
+    server.stop()
+    server.stop()
+    assert not server.serving
