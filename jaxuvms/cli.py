@@ -9,20 +9,6 @@ from jaxuvms import compile_cache
 from jaxuvms.argtypes import UsageError, check_memory, number, writable_folder
 
 
-def _positive_float(text):
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text):
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
-
-
 def _set_precision(dtype: str):
     import jax
 
