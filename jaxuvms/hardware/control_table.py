@@ -198,6 +198,21 @@ def encode_direction(value: int) -> int:
     return (-value | DIRECTION_BIT) if value < 0 else value
 
 
+def _rounded(name: str, value: float, scale: float, allowed: str, offset: float = 0.0) -> int:
+    """``round(offset + value * scale)``, or :class:`ValueRangeError` naming ``allowed`` if
+    ``value`` is not a number, nan or infinite, or the scaled value overflows: every
+    physical-unit -> register conversion rounds through this, so nan, inf and 1e308 get the
+    same typed error as any value out of range."""
+    try:
+        scaled = offset + float(value) * scale
+    except (TypeError, ValueError):
+        raise ValueRangeError(f"{name} must be a number; allowed {allowed}, got "
+                              f"{value!r}") from None
+    if not math.isfinite(scaled):
+        raise ValueRangeError(f"{name} = {value} is out of range; allowed {allowed}")
+    return round(scaled)
+
+
 # --- position ------------------------------------------------------------------------------------
 
 
@@ -207,12 +222,13 @@ def position_to_rad(counts: int, zero: float = ZERO_COUNTS) -> float:
 
 
 def rad_to_position(angle_rad: float, zero: float = ZERO_COUNTS) -> int:
-    """Joint angle in rad -> nearest count; raises outside the 0..1023 count range."""
-    counts = round(zero + angle_rad / RAD_PER_COUNT)
+    """Joint angle in rad -> nearest count; raises outside the 0..1023 count range (nan and
+    inf included)."""
+    lo, hi = -zero * RAD_PER_COUNT, (POSITION_MAX - zero) * RAD_PER_COUNT
+    allowed = f"{lo:.4f}..{hi:.4f} rad (0..1023 counts, zero at {zero})"
+    counts = _rounded("angle", angle_rad, 1 / RAD_PER_COUNT, allowed, offset=zero)
     if not 0 <= counts <= POSITION_MAX:
-        lo, hi = -zero * RAD_PER_COUNT, (POSITION_MAX - zero) * RAD_PER_COUNT
-        raise ValueRangeError(f"angle = {angle_rad:.4f} rad is out of range; allowed "
-                              f"{lo:.4f}..{hi:.4f} rad (0..1023 counts, zero at {zero})")
+        raise ValueRangeError(f"angle = {angle_rad:.4f} rad is out of range; allowed {allowed}")
     return counts
 
 
@@ -239,11 +255,12 @@ def rad_s_to_speed(speed_rad_s: float) -> int:
 
     For Moving Speed in joint mode only the magnitude counts, and 0 means *maximum* speed.
     """
-    units = round(speed_rad_s / RAD_S_PER_SPEED_UNIT)
+    limit = MAGNITUDE_MAX * RAD_S_PER_SPEED_UNIT
+    allowed = f"-{limit:.3f}..{limit:.3f} rad/s (1023 x 0.111 rpm)"
+    units = _rounded("speed", speed_rad_s, 1 / RAD_S_PER_SPEED_UNIT, allowed)
     if abs(units) > MAGNITUDE_MAX:
-        limit = MAGNITUDE_MAX * RAD_S_PER_SPEED_UNIT
         raise ValueRangeError(f"speed = {speed_rad_s:.4f} rad/s is out of range; allowed "
-                              f"-{limit:.3f}..{limit:.3f} rad/s (1023 x 0.111 rpm)")
+                              f"{allowed}")
     return encode_direction(units)
 
 
@@ -288,7 +305,8 @@ def voltage_to_volts(raw: int) -> float:
 
 def volts_to_voltage(volts: float) -> int:
     """V -> 0.1 V units, validated against the limit items' range 50..250 (5-25 V)."""
-    return check_range("voltage", round(volts * 10), 50, 250, "x 0.1 V")
+    return check_range("voltage", _rounded("voltage", volts, 10, "5..25 V"), 50, 250,
+                       "x 0.1 V")
 
 
 def temperature_to_celsius(raw: int) -> float:
@@ -298,7 +316,9 @@ def temperature_to_celsius(raw: int) -> float:
 
 def celsius_to_temperature(celsius: float) -> int:
     """deg C -> Temperature Limit register, allowed 0..100 (do not exceed the default 70)."""
-    return check_range("temperature limit", round(celsius), 0, 100, "deg C")
+    return check_range("temperature limit",
+                       _rounded("temperature limit", celsius, 1, "0..100 deg C"), 0, 100,
+                       "deg C")
 
 
 def return_delay_to_s(raw: int) -> float:
@@ -308,7 +328,9 @@ def return_delay_to_s(raw: int) -> float:
 
 def s_to_return_delay(seconds: float) -> int:
     """Seconds -> Return Delay Time register (nearest 2 us), allowed 0..508 us."""
-    return check_range("return delay time", round(seconds / 2e-6), 0, 254, "x 2 us")
+    return check_range("return delay time",
+                       _rounded("return delay time", seconds, 1 / 2e-6, "0..508 us"), 0, 254,
+                       "x 2 us")
 
 
 def baud_rate_to_bps(raw: int) -> float:
@@ -319,9 +341,9 @@ def baud_rate_to_bps(raw: int) -> float:
 def bps_to_baud_rate(bps: float, tolerance: float = 0.03) -> int:
     """bit/s -> the nearest Baud Rate register value; raises if that is more than
     ``tolerance`` (3 %, the UART margin the e-manual states) away from ``bps``."""
-    if not bps > 0:
+    if not 0 < bps < math.inf:
         raise ValueRangeError(f"baud rate = {bps} bps is out of range; allowed 7843..2000000")
-    raw = min(254, max(0, round(2_000_000 / bps) - 1))
+    raw = min(254, max(0, round(min(2_000_000 / bps, 256)) - 1))  # min: a tiny bps -> inf
     error = abs(baud_rate_to_bps(raw) - bps) / bps
     if error > tolerance:
         raise ValueRangeError(f"baud rate = {bps} bps cannot be set: the nearest register value "

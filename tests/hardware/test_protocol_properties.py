@@ -343,3 +343,61 @@ def test_sync_write_applies_each_block_as_a_write_would(address, length, blocks)
         if twin.servo_id in blocks:
             twin.write(address, blocks[twin.servo_id])
         assert bytes(servo.table) == bytes(twin.table)
+
+
+# --- the control table's conversions -----------------------------------------------------------
+
+
+@FAST
+@given(st.integers(-ct.MAGNITUDE_MAX, ct.MAGNITUDE_MAX))
+def test_sign_magnitude_round_trip(value):
+    raw = ct.encode_direction(value)
+    assert 0 <= raw <= 2047 and ct.decode_direction(raw) == value
+    assert bool(raw & ct.DIRECTION_BIT) == (value < 0)
+
+
+@FAST
+@given(st.integers(0, ct.POSITION_MAX), st.integers(0, ct.POSITION_MAX))
+def test_position_round_trip_for_any_zero(counts, zero):
+    assert ct.rad_to_position(ct.position_to_rad(counts, zero), zero) == counts
+    assert ct.deg_to_position(ct.position_to_deg(counts, zero), zero) == counts
+
+
+CONVERSIONS = [ct.rad_to_position, ct.deg_to_position, ct.rad_s_to_speed, ct.nm_to_torque_limit,
+               ct.volts_to_voltage, ct.celsius_to_temperature, ct.s_to_return_delay,
+               ct.bps_to_baud_rate]
+
+
+@FAST
+@given(st.sampled_from(CONVERSIONS), st.floats(allow_nan=True, allow_infinity=True))
+def test_unit_to_register_conversions_give_a_register_or_a_value_range_error(convert, value):
+    """Any float, nan and inf included: a register value, or ValueRangeError naming the range
+    (nan, inf and 1e306 raised ValueError / OverflowError from round(); inf bps gave 0)."""
+    try:
+        raw = convert(value)
+    except ct.ValueRangeError as exc:
+        assert "allowed" in str(exc)
+    else:
+        assert isinstance(raw, int) and 0 <= raw <= 2047
+
+
+@FAST
+@given(st.integers(0, 254))
+def test_every_baud_rate_register_value_round_trips(raw):
+    assert ct.bps_to_baud_rate(ct.baud_rate_to_bps(raw)) == raw
+
+
+@FAST
+@given(st.data())
+def test_adjacent_items_encode_into_one_block_and_decode_back(data):
+    writable = [it for it in ct.ITEMS if it.writable]
+    first = data.draw(st.integers(0, len(writable) - 1))
+    run = [writable[first]]
+    for it in writable[first + 1:]:
+        if it.address != run[-1].address + run[-1].size or not data.draw(st.booleans()):
+            break
+        run.append(it)
+    values = {it.name: data.draw(st.integers(it.minimum, it.maximum)) for it in run}
+    address, block = ct.encode_items(values)
+    assert address == run[0].address and len(block) == sum(it.size for it in run)
+    assert ct.decode_block(address, block) == values
