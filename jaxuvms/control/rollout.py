@@ -10,10 +10,13 @@ the RMS effort accumulate in the carry, so nothing of length ``n_steps`` is stor
 kept every ``decimation`` steps (sample j is the state at step ``j * decimation`` and the input
 applied there).
 
-A step whose new plant state is invalid (``state_is_valid`` with bound ``max_abs``: NaN/Inf,
-beyond the bound, gimbal lock) or whose input or controller state is not finite is rejected: the
-member is flagged and frozen at its last valid state, its metrics stop accumulating, and in a
-vmapped batch the other members are untouched. ``checkpoint=True`` wraps the per-step and the
+A step whose new plant state is invalid (``state_is_valid`` with bound ``max_abs`` and the step
+``dt``: NaN/Inf, beyond the bound, gimbal lock or the band near it in which one step would turn
+phi or psi by more than ``kinematics.EULER_STEP_MAX``) or whose input or controller state is not
+finite is rejected: the member is flagged and frozen at its last valid state, its metrics stop
+accumulating, and in a vmapped batch the other members are untouched. The start is checked the
+same way: a member that starts invalid is flagged at step 0 (``diverged_step`` 0, zero
+metrics) and keeps ``state0``. ``checkpoint=True`` wraps the per-step and the
 per-sample bodies in ``jax.checkpoint`` (two-level), so reverse-mode memory grows with
 ``n_steps / decimation + decimation`` instead of ``n_steps``.
 
@@ -44,7 +47,7 @@ import jax.numpy as jnp
 
 from jaxuvms.control.interface import Controller, all_finite
 from jaxuvms.control.references import joint_task, step_time
-from jaxuvms.dynamics import DEFAULT_DT, State, UVMSParams, state_is_valid, step
+from jaxuvms.dynamics import DEFAULT_DT, State, UVMSParams, _checks, state_is_valid, step
 from jaxuvms.dynamics.recursive import param_entries
 
 DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member counts as diverged
@@ -105,25 +108,48 @@ def _select(keep_new, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(keep_new, a, b), new, old)
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=("controller", "n_steps", "reference", "decimation", "checkpoint", "method",
-                     "output", "contact", "error"),
-)
 def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant: UVMSParams,
                 state0: State, n_steps: int, dt=DEFAULT_DT, reference=joint_task,
                 decimation: int = 1, checkpoint: bool = False, max_abs=DEFAULT_MAX_ABS,
                 method: str = "rk4", output=None, contact=None,
                 contact_params=None, error=None) -> ClosedLoop:
-    """Simulate ``n_steps`` steps of the closed loop; see the module docstring.
+    """Simulate ``n_steps`` steps of the closed loop (jitted); see the module docstring.
 
     ``controller`` (a ``Controller``), ``reference`` (``reference(k, dt) -> Reference``),
     ``n_steps``, ``decimation``, ``checkpoint``, ``method``, ``output``, ``contact`` and
     ``error`` are static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
     ``contact_params``; vmap it over any of them.
+
+    Checked when traced, each failure a ``ValueError`` naming the argument: ``n_steps`` and
+    ``decimation`` integers >= 1 with ``n_steps`` a multiple of ``decimation``; ``state0.zeta``
+    and ``state0.xi`` of shape (9,) (per member under vmap); every field of ``nominal`` and
+    ``plant`` of its own shape; the input ``tau`` the controller returns (9,). ``dt`` must be
+    finite and > 0 when it is a Python or NumPy number; a JAX array or traced ``dt`` is not
+    checked.
     """
+    _checks.step_size(dt)
+    return _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps=n_steps, dt=dt,
+                        reference=reference, decimation=decimation, checkpoint=checkpoint,
+                        max_abs=max_abs, method=method, output=output, contact=contact,
+                        contact_params=contact_params, error=error)
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=("controller", "n_steps", "reference", "decimation", "checkpoint", "method",
+                     "output", "contact", "error"),
+)
+def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, reference,
+                 decimation, checkpoint, max_abs, method, output, contact, contact_params,
+                 error) -> ClosedLoop:
+    """``closed_loop``, jitted; its argument checks run when it is traced."""
+    _checks.count("n_steps", n_steps)
+    _checks.count("decimation", decimation)
     if n_steps % decimation:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
+    _checks.params("nominal", nominal)
+    _checks.params("plant", plant)
+    _checks.state("state0", state0)
     dtype = state0.zeta.dtype
     dt = jnp.asarray(dt, dtype)  # t = k dt in the state's precision (float32 runs stay float32)
     zeros = jnp.zeros(9, dtype)
@@ -140,8 +166,9 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
         sensed = {"f_contact": f_ee} if measures else {}
         cnew, tau = controller.update(ctrl_params, cstate, nominal, state.zeta, state.xi, ref, dt,
                                       **sensed)
+        _checks.vector(f"tau returned by {controller.name}.update", tau, 9, _checks.TAU)
         new = step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
-        valid = alive & state_is_valid(new, max_abs) & all_finite((tau, cnew))
+        valid = alive & state_is_valid(new, max_abs, dt) & all_finite((tau, cnew))
         e = ref.pos - y if error is None else error(k, dt, ref, y, f_ee)
         acc = _accumulate(acc, e, tau, dt, valid)
         carry = (_select(valid, new, state), _select(valid, cnew, cstate), acc, valid)
@@ -174,7 +201,7 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
         shape = jax.eval_shape(first_error).shape
     e0 = zeros if shape == zeros.shape else jnp.zeros(shape, dtype)
     acc0 = _Accumulator(e0, e0, e0, zeros, jnp.zeros((), jnp.int32))
-    carry0 = (state0, controller.init(ctrl_params), acc0, jnp.asarray(True))
+    carry0 = (state0, controller.init(ctrl_params), acc0, state_is_valid(state0, max_abs, dt))
     k_samples = jnp.arange(n_steps // decimation) * decimation
     (final, cfinal, acc, alive), (zeta, xi, zeta_d, tau, y, f_contact) = jax.lax.scan(
         block, carry0, k_samples)

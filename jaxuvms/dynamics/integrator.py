@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import recursive
+from jaxuvms.dynamics import _checks, recursive
 from jaxuvms.dynamics.kinematics import gimbal_lock
 from jaxuvms.dynamics.params import UVMSParams
 
@@ -36,6 +36,7 @@ class State(NamedTuple):
 @jax.jit
 def state_derivative(params: UVMSParams, state: State, tau, f_ee=None) -> State:
     """(zeta_dot, xi_dot)."""
+    _checks.inputs(params, state.zeta, state.xi, tau, f_ee)
     f_ee = None if f_ee is None else recursive.entries(f_ee)
     zeta_dot, xi_dot = recursive.derivative(params, recursive.entries(state.zeta),
                                             recursive.entries(state.xi),
@@ -50,9 +51,13 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
     The stages work on the state's scalars (``recursive.derivative``), so under ``vmap`` the
     whole step is elementwise arithmetic over the batch. ``params``: ``UVMSParams`` or its
     ``recursive.param_entries`` (what a loop over steps passes, converted once before it).
+    ``state.zeta``, ``state.xi`` and ``tau`` are (9,) or (..., 9), ``f_ee`` (3,) or (..., 3);
+    other shapes raise ``ValueError`` naming the argument. ``dt`` must be finite and > 0 when
+    it is a Python or NumPy number; a JAX array or traced ``dt`` is not checked.
     """
     if method not in METHODS:
         raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
+    _checks.step_size(dt)
     return _step(params, state, tau, dt, f_ee, method)
 
 
@@ -60,6 +65,7 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
 def _step(params, state, tau, dt, f_ee, method):
     """``step``, jitted: compiled once per shape (also when called eagerly, op by op the
     scalar form would dispatch thousands of tiny operations), inlined when traced."""
+    _checks.inputs(params, state.zeta, state.xi, tau, f_ee)
     params = recursive.param_entries(params)  # sliced once per step, not per stage
     tau = recursive.entries(tau)
     f_ee = None if f_ee is None else recursive.entries(f_ee)
@@ -97,11 +103,14 @@ def _step(params, state, tau, dt, f_ee, method):
                  jnp.stack(xi_new, -1))
 
 
-def state_is_valid(state: State, max_abs: float = 1e6):
-    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock."""
+def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
+    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
+    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
+    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
+    cannot resolve)."""
     finite = jnp.all(jnp.isfinite(state.zeta)) & jnp.all(jnp.isfinite(state.xi))
     bounded = (jnp.max(jnp.abs(state.zeta)) < max_abs) & (jnp.max(jnp.abs(state.xi)) < max_abs)
-    return finite & bounded & ~gimbal_lock(state.zeta)
+    return finite & bounded & ~gimbal_lock(state.zeta, state.xi, dt)
 
 
 class Rollout(NamedTuple):
@@ -113,24 +122,43 @@ class Rollout(NamedTuple):
     diverged: jax.Array  # () bool; the state is frozen at the last valid value from then on
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "decimation", "method"))
 def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
             decimation: int = 1, method: str = "rk4") -> Rollout:
-    """Open-loop simulation with a constant input ``tau`` (9,) for ``n_steps`` steps.
+    """Open-loop simulation with a constant input ``tau`` (9,) for ``n_steps`` steps; jitted,
+    with ``n_steps``, ``decimation`` and ``method`` static.
 
-    Sample ``k`` is the state after ``(k + 1) * decimation`` steps. A member that becomes
-    invalid (``state_is_valid``) is flagged and keeps its last valid state, so in a vmapped
-    batch it never poisons the others. ``n_steps`` must be a multiple of ``decimation``.
+    Sample ``k`` is the state after ``(k + 1) * decimation`` steps. A member whose state is
+    invalid (``state_is_valid`` with the step ``dt``: non-finite, beyond 1e6, at gimbal lock or
+    in the band near it that a step cannot resolve) is flagged and keeps its last valid state,
+    so in a vmapped batch it never poisons the others; the start is checked too, so a member
+    that starts invalid keeps ``state0`` throughout. ``n_steps`` and ``decimation`` are integers
+    >= 1, ``n_steps`` a multiple of ``decimation``; ``state0.zeta``, ``state0.xi`` and ``tau``
+    have shape (9,) (one member; vmap for a batch); ``dt`` must be finite and > 0 when it is a
+    Python or NumPy number (a JAX array or traced ``dt`` is not checked). Bad arguments raise
+    ``ValueError`` naming them.
     """
+    _checks.step_size(dt)
+    return _rollout(params, state0, tau, n_steps=n_steps, dt=dt, decimation=decimation,
+                    method=method)
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "decimation", "method"))
+def _rollout(params, state0, tau, n_steps, dt, decimation, method):
+    """``rollout``, jitted; the shape and static-argument checks run when it is traced."""
+    _checks.count("n_steps", n_steps)
+    _checks.count("decimation", decimation)
     if n_steps % decimation:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
+    _checks.params("params", params)
+    _checks.state("state0", state0)
+    _checks.vector("tau", tau, 9, _checks.TAU)
 
     entries = recursive.param_entries(params)  # sliced once, not at every step
 
     def one(carry, _):
         state, diverged = carry
         new = step(entries, state, tau, dt, method=method)
-        bad = diverged | ~state_is_valid(new)
+        bad = diverged | ~state_is_valid(new, dt=dt)
         state = jax.tree_util.tree_map(lambda old, nw: jnp.where(bad, old, nw), state, new)
         return (state, bad), None
 
@@ -139,6 +167,6 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
         return carry, carry[0]
 
     (final, diverged), samples = jax.lax.scan(
-        block, (state0, jnp.asarray(False)), None, length=n_steps // decimation
+        block, (state0, ~state_is_valid(state0, dt=dt)), None, length=n_steps // decimation
     )
     return Rollout(samples.zeta, samples.xi, final, diverged)

@@ -16,11 +16,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.dynamics import _checks
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import rot_x, rot_y, rot_z, skew
 
-# |cos(theta)| below this is treated as the Euler-angle singularity (theta = +-90 deg).
+# |cos(theta)| below this is treated as the Euler-angle singularity (theta = +-90 deg): the
+# Euler-rate matrix divides by |cos theta| clamped to it (body_rate_to_euler_rate).
 GIMBAL_LOCK_COS = 1e-6
+# Largest turn of phi or psi (rad) that one integrator step may take: a state closer to
+# theta = +-90 deg than that for its rates and step is flagged (gimbal_lock with xi and dt).
+EULER_STEP_MAX = 0.1
 
 _BODY_JOINT_MASK = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]], dtype=np.float64)
 
@@ -76,9 +81,32 @@ def body_rate_to_euler_rate(eta2):
     )
 
 
-def gimbal_lock(zeta, cos_margin: float = GIMBAL_LOCK_COS):
-    """True where the Euler-angle parametrisation is singular (|cos theta| <= cos_margin)."""
-    return jnp.abs(jnp.cos(zeta[..., 4])) <= cos_margin
+def gimbal_lock(zeta, xi=None, dt=None, cos_margin: float = GIMBAL_LOCK_COS,
+                max_step: float = EULER_STEP_MAX):
+    """True where the Euler angles are singular, or too close to it for a step of ``dt``.
+
+    Always where ``|cos theta| <= cos_margin`` (there the Euler-rate matrix's division is
+    clamped, so the rates are wrong). Given ``xi`` and ``dt``, also where one step would turn
+    phi or psi by more than ``max_step`` rad. ``J_ab^-1`` has ``1 / cos theta``:
+    ``psi_dot = w / cos theta`` and ``phi_dot = p + sin theta psi_dot`` with
+    ``w = q sin phi + r cos phi``, so the band is
+
+        |cos theta| * max_step <= dt |w|        (e.g. |cos theta| <= 1e-3 at 1 ms, w = 0.1 rad/s)
+
+    in which the Euler angles outrun the step while the body itself turns by only ``dt |w|``.
+    With ``max_step = 0.1`` the orientation after an RK4 step at the band's edge differs from a
+    1000x finer integration by 1.4e-10 rad (the body turning 1.4e-4 rad per 1 ms step); at 1 rad
+    per step by 6e-7 rad, at 3.3 rad by 3e-5 rad (a fifth of the step's turn); started at
+    theta = 90 deg itself (the clamp), phi and psi jump by 50 rad in one step
+    (tests/dynamics/test_gimbal_band.py).
+    """
+    cos_theta = jnp.abs(jnp.cos(zeta[..., 4]))
+    singular = cos_theta <= cos_margin
+    if xi is None or dt is None:
+        return singular
+    phi = zeta[..., 3]
+    w = xi[..., 4] * jnp.sin(phi) + xi[..., 5] * jnp.cos(phi)
+    return singular | (cos_theta * max_step <= jnp.abs(dt) * jnp.abs(w))
 
 
 def velocity_transform(zeta):
@@ -155,6 +183,8 @@ def body_jacobians(params: UVMSParams, q):
 
     These are the (2.7)-(2.8) Jacobians ``[J_Lc,i; J_A,i]`` stacked; they depend on q only.
     """
+    _checks.params("params", params)
+    _checks.vector("q", q, 3, _checks.Q)
     chain = arm_chain(params, q)
     mask = jnp.asarray(_BODY_JOINT_MASK, q.dtype)
     jac_vehicle_frame = jax.vmap(_point_jacobian, in_axes=(0, None, 0))(
@@ -174,12 +204,14 @@ def body_rotations(params: UVMSParams, zeta):
 
 def end_effector_position(params: UVMSParams, zeta):
     """Inertial position (3,) of the end-effector (tip of link 3)."""
+    _checks.model(params, zeta)
     chain = arm_chain(params, zeta[6:9])
     return zeta[:3] + body_to_inertial_rotation(zeta[3:6]) @ chain["tip"]
 
 
 def end_effector_jacobian(params: UVMSParams, zeta):
     """(3, 9) Jacobian mapping xi to the end-effector's inertial velocity."""
+    _checks.model(params, zeta)
     chain = arm_chain(params, zeta[6:9])
     jac = _point_jacobian(chain["tip"], chain, jnp.ones(3, zeta.dtype))
     return body_to_inertial_rotation(zeta[3:6]) @ jac[:3]
@@ -187,6 +219,7 @@ def end_effector_jacobian(params: UVMSParams, zeta):
 
 def end_effector_jacobian_dot_xi(params: UVMSParams, zeta, xi):
     """``J_dot(zeta, zeta_dot) xi`` (3,): the end-effector acceleration at ``xi_dot = 0``."""
+    _checks.model(params, zeta, xi)
     zeta_dot = coordinate_rates(zeta, xi)
     _, jdot = jax.jvp(lambda z: end_effector_jacobian(params, z), (zeta,), (zeta_dot,))
     return jdot @ xi
