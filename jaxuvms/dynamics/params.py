@@ -101,17 +101,66 @@ _NON_NEGATIVE = (
     "rho",
     "gravity",
 )
+# The physical arguments of ``uvms_params``: exact shape, and the sign they must have (None:
+# any finite value). Diagonal inertias must be > 0 and added masses >= 0 (the PD and PSD checks
+# of ``validate`` then hold).
+UVMS_ARGUMENTS = {
+    "vehicle_mass": ((), "> 0"),
+    "vehicle_inertia": ((3,), "> 0"),
+    "vehicle_volume": ((), ">= 0"),
+    "vehicle_added_mass": ((6,), ">= 0"),
+    "linear_damping": ((6,), ">= 0"),
+    "quadratic_damping": ((6,), ">= 0"),
+    "link_mass": ((N_LINKS,), "> 0"),
+    "link_length": ((N_LINKS,), "> 0"),
+    "link_radius": ((N_LINKS,), "> 0"),
+    "link_inertia": ((N_LINKS, 3), "> 0"),
+    "link_volume": ((N_LINKS,), ">= 0"),
+    "drag_coefficient": ((N_LINKS,), ">= 0"),
+    "drag_width": ((N_LINKS,), ">= 0"),
+    "buoyancy_offset": ((N_BODIES, 3), None),
+    "base_position": ((3,), None),
+    "base_rotation": ((3, 3), None),
+    "rho": ((), ">= 0"),
+    "gravity": ((), ">= 0"),
+    "current": ((3,), None),
+}
+
+
+def real_array(name: str, value, shape) -> np.ndarray:
+    """``value`` as a host array of real numbers, or ``ValueError`` naming ``name`` (strings,
+    None, booleans, complex numbers, ragged or nested non-numbers are refused)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged sequences
+        arr = None
+    if arr is None or arr.dtype.kind not in "iuf":
+        shown = repr(value)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise ValueError(f"{name}: expected real numbers of shape {shape}, got {shown}")
+    return arr
+
+
+def _check_values(name: str, arr: np.ndarray, sign) -> None:
+    """All finite, and ``> 0`` or ``>= 0`` when ``sign`` says so; else ``ValueError``."""
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: all values must be finite, got {arr.ravel()[:8]}...")
+    if sign == "> 0" and np.any(arr <= 0):
+        raise ValueError(f"{name}: must be > 0, got min {arr.min():g}")
+    if sign == ">= 0" and np.any(arr < 0):
+        raise ValueError(f"{name}: must be >= 0, got min {arr.min():g}")
 
 
 def concrete_fields(params, field_shapes: dict) -> dict:
-    """Host arrays of every field of ``params``, checked to be concrete (not traced) and to end
-    in the shape ``field_shapes[name]``; batched fields must share one leading batch shape."""
+    """Host arrays of every field of ``params``, checked to be concrete (not traced), real
+    numbers, and to end in the shape ``field_shapes[name]``; batched fields must share one
+    leading batch shape."""
     arrays, batch_shapes = {}, {}
     for name, shape in field_shapes.items():
         value = getattr(params, name)
         if isinstance(value, jax.core.Tracer):
             raise TypeError(f"validate() needs concrete values, got a tracer for {name!r}")
-        arr = np.asarray(value)
+        arr = real_array(name, value, shape)
         if arr.ndim < len(shape) or arr.shape[arr.ndim - len(shape):] != shape:
             raise ValueError(f"{name}: expected trailing shape {shape}, got {arr.shape}")
         if arr.shape[: arr.ndim - len(shape)]:
@@ -125,16 +174,13 @@ def concrete_fields(params, field_shapes: dict) -> dict:
 def validate(params: UVMSParams) -> UVMSParams:
     """Check a concrete parameter set (optionally with leading batch axes); return it.
 
-    Raises ``ValueError`` naming the bad field and the allowed range. Call it on host values
-    (it is called by every constructor here); inside ``jit`` the values are abstract.
+    Raises ``ValueError`` naming the bad field: not real numbers, a trailing shape other than
+    ``FIELD_SHAPES[field]``, a non-finite value, or outside the allowed range. Call it on host
+    values (it is called by every constructor here); inside ``jit`` the values are abstract.
     """
     for name, arr in concrete_fields(params, FIELD_SHAPES).items():
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}: all values must be finite, got {arr.ravel()[:8]}...")
-        if name in _POSITIVE and np.any(arr <= 0):
-            raise ValueError(f"{name}: must be > 0, got min {arr.min():g}")
-        if name in _NON_NEGATIVE and np.any(arr < 0):
-            raise ValueError(f"{name}: must be >= 0, got min {arr.min():g}")
+        _check_values(name, arr, "> 0" if name in _POSITIVE
+                      else ">= 0" if name in _NON_NEGATIVE else None)
     _check_spd("inertia", np.asarray(params.inertia), strict=True)
     _check_spd("added_mass", np.asarray(params.added_mass), strict=False)
     rot = np.asarray(params.base_rotation)
@@ -230,16 +276,23 @@ def uvms_params(
     volume defaults to the cylinder volume ``pi r^2 L`` (Table 3.1's values). ``drag_width``
     defaults to the radius, as (2.29-2.30) print it (the usual strip formula uses the diameter).
     ``dtype`` defaults to JAX's default float type (float32 unless x64 is enabled).
+    Every argument is checked first (``UVMS_ARGUMENTS``: real numbers of its exact shape,
+    finite, of its sign); a ``ValueError`` names the argument. ``link_volume``, ``drag_width``
+    and ``buoyancy_offset`` may be None (their defaults).
     """
     dt = _float_dtype(dtype)
+    given = dict(locals())
+    for name, (shape, sign) in UVMS_ARGUMENTS.items():
+        if given[name] is None and name in ("link_volume", "drag_width", "buoyancy_offset"):
+            continue
+        arr = real_array(name, given[name], shape)
+        if arr.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+        _check_values(name, arr, sign)
     f = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)  # noqa: E731
     link_mass_a = np.asarray(link_mass, dtype=np.float64)
     length_a = np.asarray(link_length, dtype=np.float64)
     radius_a = np.asarray(link_radius, dtype=np.float64)
-    for name, arr in (("link_mass", link_mass_a), ("link_length", length_a),
-                      ("link_radius", radius_a)):
-        if arr.shape != (N_LINKS,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-            raise ValueError(f"{name}: expected 3 finite values > 0, got {arr}")
     if link_volume is None:
         link_volume = np.pi * radius_a**2 * length_a
     if drag_width is None:
@@ -300,9 +353,15 @@ def rigid_body_only(params: UVMSParams) -> UVMSParams:
 
 
 def updated(params: UVMSParams, **changes) -> UVMSParams:
-    """``params`` with some fields replaced, validated (``replace`` alone does not check)."""
+    """``params`` with some fields replaced, validated (``replace`` alone does not check).
+
+    Each value must be real numbers whose shape ends in the field's (``FIELD_SHAPES``; leading
+    batch axes allowed), finite and in range; a ``ValueError`` names the field.
+    """
     unknown = set(changes) - set(FIELD_SHAPES)
     if unknown:
         raise ValueError(f"unknown UVMSParams fields: {sorted(unknown)}")
     dtype = params.mass.dtype
-    return validate(params.replace(**{k: jnp.asarray(v, dtype) for k, v in changes.items()}))
+    return validate(params.replace(**{
+        k: v if isinstance(v, jax.core.Tracer)  # refused by validate, naming the field
+        else jnp.asarray(real_array(k, v, FIELD_SHAPES[k]), dtype) for k, v in changes.items()}))
