@@ -25,7 +25,6 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from jaxuvms.hardware import protocol as p  # noqa: E402
 from jaxuvms.hardware.virtual import PtyServer, VirtualBus  # noqa: E402
 
 CLIENT = """

@@ -173,7 +173,7 @@ def test_sdk_sync_writes_back_to_back_under_cpu_load_lose_none():
     in turn) back to back while two busy processes load both cores: the bus parses every one,
     in order, within 20 s, and the RAM holds the last of each. (Before, 3 to 220 of 1000 were
     lost this way: partial packets taken as cut by a 100 ms gap measured at read time.)"""
-    sdk = pytest.importorskip("dynamixel_sdk")  # noqa: F841
+    pytest.importorskip("dynamixel_sdk")
     n = 1200
     bus = RecordingBus(IDS)
     load = _busy(2)
