@@ -619,6 +619,14 @@ def add_sweep_parser(sub):
     return p
 
 
+def _show_chunk_warning(show, message, category, *args, **kwargs):
+    """A ``ChunkWarning`` as one line on stderr (the others as ``show`` shows them)."""
+    if issubclass(category, ChunkWarning):
+        print(f"jaxuvms sweep: warning: {message}", file=sys.stderr, flush=True)
+    else:
+        show(message, category, *args, **kwargs)
+
+
 def cmd_sweep(args) -> int:
     import jax
 
@@ -647,8 +655,10 @@ def cmd_sweep(args) -> int:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
                                  f"swept controllers {list(config.controllers)}")
         writable_folder(out)  # before any work: a folder that cannot take the chunks fails now
-        result = run_sweep(config, spec, gains, out=out, resume=args.resume,
-                           max_chunks=args.max_chunks, workers=args.workers)
+        with warnings.catch_warnings():
+            warnings.showwarning = functools.partial(_show_chunk_warning, warnings.showwarning)
+            result = run_sweep(config, spec, gains, out=out, resume=args.resume,
+                               max_chunks=args.max_chunks, workers=args.workers)
     except (ValueError, OSError) as exc:
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2

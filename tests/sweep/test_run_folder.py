@@ -167,6 +167,24 @@ def test_chunks_of_a_folder_before_checksums_are_accepted_and_checksummed(tmp_pa
         run_sweep(CONFIG, SPEC, out=out, resume=True, max_chunks=0, progress=False)
 
 
+def test_cli_resume_names_a_damaged_chunk_in_one_line(tmp_path, capsys, direct):
+    from jaxuvms.cli import main
+
+    out = tmp_path / "cli"
+    argv = ["sweep", "--out", str(out), "--controller", "BS", "--members", "3", "--chunk", "1",
+            "--duration", "0.3", "--seed", "3"]
+    assert main(argv) == 0
+    chunk_file(out, 1).write_bytes(b"")
+    capsys.readouterr()
+    assert main(argv + ["--resume"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line for line in err if "warning" in line] == [
+        f"jaxuvms sweep: warning: {chunk_file(out, 1)}: unreadable (EOFError: No data left in "
+        "file); to be recomputed"]
+    with np.load(out / "members_BS.npz") as z:
+        np.testing.assert_array_equal(z["ise"], direct["ise"])
+
+
 @contextlib.contextmanager
 def warnings_as_errors():
     with warnings.catch_warnings():

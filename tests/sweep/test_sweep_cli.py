@@ -89,3 +89,4 @@ def test_invalid_draws_leave_no_folder(tmp_path, capsys):
     out.mkdir()  # a folder that existed stays, empty
     assert main(["sweep", "--out", str(out), "--spec", str(spec), "--members", "2"]) == 2
     assert out.is_dir() and not any(out.iterdir())
+
