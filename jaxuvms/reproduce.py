@@ -53,6 +53,10 @@ STARTUP_LATER = 5.0  # s
 # the shortest run that has oscillating-part samples from STARTUP_LATER on (half a window
 # after it, and room for the sample spacing)
 STARTUP_MIN_DURATION = STARTUP_LATER + OSCILLATION_WINDOW
+# BS steady-state finding: judged over the last quarter of the run, which must begin after the
+# start-up (STARTUP_LATER)
+STEADY_FROM = 0.75  # of the run
+STEADY_MIN_DURATION = STARTUP_LATER / STEADY_FROM
 
 
 @dataclass(frozen=True)
@@ -182,7 +186,8 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
 
     Criteria:
     1. BS steady-state error: mean heave error over the last quarter of the run above 1 mm and
-       10x that of NN and of DL.
+       10x that of NN and of DL; needs a run whose last quarter begins after the 5 s start-up
+       (``STEADY_MIN_DURATION``, 6.67 s), otherwise not assessed.
     2. BS start-up fluctuations: on at least two joints, the oscillating part of the error
        (error minus its centred 0.5 s moving average) has an RMS over the first 2 s at least three
        times its RMS after 5 s; needs a run of 5.5 s (``STARTUP_MIN_DURATION``), otherwise
@@ -205,16 +210,19 @@ def assess_findings(runs: list, config: JointTaskConfig, mismatch: str = "defaul
                     "evidence": evidence, "numbers": numbers})
 
     def not_assessed(key, text, needs, span):
-        finding(key, text, None, f"not assessed: needs a run of >= {needs:g} s, this one "
-                f"covers {span:g} s")
+        finding(key, text, None, f"needs a run of >= {needs:.3g} s, this one covers {span:g} s")
 
-    if bs and nn and dl:
+    if bs and nn and dl and sampled_span(bs["t"]) < STEADY_MIN_DURATION:
+        not_assessed("bs_steady_state_error", "BS leaves a steady-state error",
+                     STEADY_MIN_DURATION, sampled_span(bs["t"]))
+    elif bs and nn and dl:
         t = bs["t"]
-        late = t >= 0.75 * t[-1]
+        late = t >= STEADY_FROM * t[-1]
         heave = {r["controller"]: float(np.mean(np.abs(_error(r)[late, 2]))) for r in (bs, nn, dl)}
         ok = heave["BS"] > 1e-3 and heave["BS"] > 10 * max(heave["NN"], heave["DL"])
         finding("bs_steady_state_error", "BS leaves a steady-state error", ok,
-                f"mean |heave error| over t >= {0.75 * t[-1]:.0f} s: BS {heave['BS'] * 1e3:.2f} mm,"
+                f"mean |heave error| over t >= {STEADY_FROM * t[-1]:.0f} s: BS "
+                f"{heave['BS'] * 1e3:.2f} mm,"
                 f" NN {heave['NN'] * 1e3:.3g} mm, DL {heave['DL'] * 1e3:.3g} mm",
                 mean_abs_heave_error_m=heave)
 

@@ -9,6 +9,7 @@ from jaxuvms.gains import save_gains
 from jaxuvms.reproduce import (
     PERIOD,
     STARTUP_MIN_DURATION,
+    STEADY_MIN_DURATION,
     JointTaskConfig,
     assess_findings,
     run_joint_task,
@@ -66,22 +67,24 @@ def test_a_short_run_assesses_what_it_can_and_says_what_it_cannot(duration):
                                                       JointTaskConfig(duration=duration))}
     assert set(findings) == {"bs_steady_state_error", "bs_startup_transient",
                              "nn_periodic_error", "dl_smallest_errors"}
-    assert findings["bs_startup_transient"]["reproduced"] is None
-    assert findings["bs_startup_transient"]["evidence"].startswith(
-        "not assessed: needs a run of >= 5.5 s, this one covers")
-    assert findings["nn_periodic_error"]["reproduced"] is None
-    assert "needs a run of >= 40 s" in findings["nn_periodic_error"]["evidence"]
+    for key, needs in (("bs_steady_state_error", "6.67"), ("bs_startup_transient", "5.5"),
+                       ("nn_periodic_error", "40")):
+        assert findings[key]["reproduced"] is None
+        assert findings[key]["evidence"] == (f"needs a run of >= {needs} s, this one covers "
+                                             f"{duration:g} s")
     assert findings["dl_smallest_errors"]["reproduced"] is True
-    assert findings["bs_steady_state_error"]["reproduced"] in (True, False)
 
 
 @pytest.mark.parametrize("spacing", [0.005, 0.01, 0.015])
-def test_the_startup_finding_is_assessed_from_its_stated_minimum(spacing):
+def test_the_bs_findings_are_assessed_from_their_stated_minimum(spacing):
     runs = _synthetic_runs(STARTUP_MIN_DURATION, spacing)
-    (f,) = [f for f in assess_findings(runs, JointTaskConfig()) if f["key"] ==
-            "bs_startup_transient"]
-    assert f["reproduced"] in (True, False) and np.all(np.isfinite(
-        f["numbers"]["oscillation_rms_later_rad"]))
+    f = {f["key"]: f for f in assess_findings(runs, JointTaskConfig())}
+    assert f["bs_startup_transient"]["reproduced"] in (True, False)
+    assert np.all(np.isfinite(f["bs_startup_transient"]["numbers"]["oscillation_rms_later_rad"]))
+    stated = float(f"{STEADY_MIN_DURATION:.3g}")  # as the evidence states it: 6.67 s
+    f = {f["key"]: f for f in assess_findings(_synthetic_runs(stated, spacing),
+                                              JointTaskConfig())}
+    assert f["bs_steady_state_error"]["reproduced"] in (True, False)
 
 
 @pytest.mark.parametrize("fields, message", [
