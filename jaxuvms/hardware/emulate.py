@@ -11,7 +11,7 @@ pty and stamps what it reads on arrival; another parses it at those times, steps
 the 2-core machine of this repository, background load average 11-14 (other jobs):
 
 * idle CPU (``/proc/<pid>/stat`` utime + stime over 10 s, 5 s after start): 13.8 % of a core
-  before (it woke every 10 ms to compute 10 servo ticks), 0 ticks of 10 ms now;
+  before (it woke every 10 ms to compute 10 servo ticks), 0 clock ticks (< 0.1 %) now;
 * read latency (``python benchmarks/emulator_latency.py``: arrival stamp minus the client's
   time after its ``write``; 500 SYNC_WRITEs 2 ms apart): median 0.02 ms, p99 0.5 ms, max
   2.3 ms; with ``--load 2`` (two busy processes) p99 18 ms, max 28 ms (before: max 3.4 ms and
@@ -23,9 +23,10 @@ the 2-core machine of this repository, background load average 11-14 (other jobs
 
 What remains: (1) a client that flushes its output before each write (pyserial
 ``reset_output_buffer``, ``tcflush(TCOFLUSH)``; ``--client flush``) loses packets the kernel
-has not yet passed from the pty's buffer to its reader: 0-57 of 500 written 2 ms apart, 63 of
-500 back to back, before and after alike, however promptly the emulator reads (the kernel
-hands bytes over from a worker thread). The emulator counts such flushes (packet mode) and
+has not yet passed from the pty's buffer to its reader, however promptly the emulator reads
+(the kernel hands bytes over from a worker thread): of 500 written 2 ms apart, 0 to 194 were
+lost in runs of the old server, this one and this one without packet mode alike, varying with
+the machine's background load; of 500 back to back, 102 (old) and 63 (now). The emulator counts such flushes (packet mode) and
 warns when it stops; use a client that does not flush output, or keep writes that need no
 answer followed by a read. (2) Under load a reply can wait for the GIL and the scheduler:
 the tens of ms above, close to the SDK's own 34 ms read timeout.
@@ -108,7 +109,7 @@ def _baudrate(text: str) -> int:
 def add_emulate_parser(subparsers) -> None:
     """Register ``emulate`` on an ``argparse`` subparsers object."""
     p = subparsers.add_parser("emulate", help="virtual AX-12A servos on a pseudo-terminal",
-                              description=__doc__)
+                              description=__doc__[:__doc__.index("\n\nServing")])
     probability = number(0, 1)
     p.add_argument("--servos", type=number(1, MAX_ID, integer=True), default=4, metavar="N",
                    help=f"number of servos, IDs 1..N, N in 1..{MAX_ID} (default 4)")
