@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 
 import pytest
@@ -558,6 +559,30 @@ def test_emulator_servos_listen_at_the_chosen_baud_rate():
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0 and "the client flushed its unsent output 0 times" in out
+    finally:
+        proc.kill()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+@needs_pty
+def test_emulator_warns_when_the_client_flushed_its_output():
+    """A client's reset_output_buffer (tcflush TCOFLUSH) can lose packets in the kernel: the
+    emulator counts it and warns on stderr when it stops."""
+    import serial
+
+    proc, path = _start_emulator()
+    try:
+        port = serial.Serial(path)
+        port.reset_output_buffer()
+        port.write(p.build_action())
+        port.close()
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0
+        assert "read 6 bytes; the client flushed its unsent output 1 times" in out
+        assert "warning: the client discarded its unsent output (tcflush TCOFLUSH)" in err
     finally:
         proc.kill()
         proc.stdout.close()
