@@ -9,7 +9,9 @@ Layers, each usable alone:
   clamped to the angle limits, moving speed, torque limit, compliance, punch) and writes the
   returned :class:`ServoState` into Present Position/Speed/Load and Moving. The default
   :class:`FirstOrderServoPlant` is a bounded-speed approach to the goal; the simulated arm
-  plugs in through the same two methods, with servos indexed in bus order (joint order).
+  plugs in through the same two methods, with servos indexed in bus order (joint order). A
+  plant may also say when it is at rest (``at_rest``, as the first-order one does): ticks
+  that would change nothing are then counted, not computed.
 * :class:`VirtualBus` -- bytes in, timed replies out: stream parsing with resync, ID filter,
   broadcast, Status Return Level, Return Delay Time, SYNC_WRITE, REG_WRITE/ACTION, RESET,
   optional :class:`Timing` and seeded :class:`Faults`.
