@@ -231,7 +231,10 @@ def _joint_task_markdown(s: dict, figures: list[Path]) -> str:
                        "partly": "partly"}[f["reproduced"]]
             lines.append(f"| {f['finding']} | {mismatch} | {verdict} | {f['evidence']} |")
     lines += ["", "Criteria: `jaxuvms.reproduce.assess_findings` (docstring); nothing was tuned to "
-              "make a finding hold.", "", "### Reading the findings", ""] + _READING + [
+              "make a finding hold.", "", "### Reading the findings", ""] + (
+              [f"(Written for the default {2 * PERIOD:g} s run; this one covers "
+               f"{cfg['duration_s']:g} s, see the findings above for what it assesses.)", ""]
+              if cfg["duration_s"] < 2 * PERIOD - 1e-9 else []) + _READING + [
               "", "## Total ISE (all nine coordinates)", "",
               "| controller | mismatch | total ISE | joint ISE (q1+q2+q3) | diverged |",
               "|---|---|---|---|---|"]

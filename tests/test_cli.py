@@ -48,7 +48,12 @@ def test_reproduce_writes_the_joint_task_report(tmp_path):
     # a 0.3 s run cannot judge a 20 s period
     nn = [f for f in summary["findings"]["default"] if f["key"] == "nn_periodic_error"][0]
     assert nn["reproduced"] is None
-    assert (out / "report.md").exists() and (out / "metrics.md").exists()
+    report = (out / "report.md").read_text()
+    assert "0.3 s (0.015 periods of (3.85))" in report
+    assert "(Written for the default 40 s run; this one covers 0.3 s" in report
+    assert "| NN repeats a similar joint error every period | default | not assessed | needs a " \
+           "run of >= 40 s, this one covers 0.3 s |" in report
+    assert (out / "metrics.md").exists()
     assert (out / "trajectories.npz").exists()
     assert not (out / "tasks").exists()  # --no-tasks
 
