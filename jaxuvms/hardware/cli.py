@@ -31,11 +31,30 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from jaxuvms.argtypes import UsageError, number, writable_folder
-from jaxuvms.hardware.protocol import MAX_ID
+from jaxuvms.hardware import control_table as ct
+from jaxuvms.hardware.protocol import MAX_ID, ValueRangeError
 
 MODES = ("open", "pid", "nn", "torque")  # == jaxuvms.control.bench.MODES (checked in tests)
 MAX_DURATION_S = 3600.0  # == jaxuvms.hardware.loop.MAX_DURATION_S (checked in tests)
 
+
+
+def baud_rate(high: int = 2_000_000):
+    """An argparse ``type=``: a bit rate in 7843..``high`` bps that the AX-12A's Baud Rate
+    register can be set to (``2e6 / (n + 1)``, within the UART's 3 % margin), e.g. 1000000,
+    57600, 9600."""
+    in_range = number(7843, high, integer=True, unit="bps")
+
+    def parse(text: str) -> int:
+        bps = in_range(text)
+        try:
+            ct.bps_to_baud_rate(bps)
+        except ValueRangeError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return bps
+
+    parse.__name__ = "baud rate"
+    return parse
 
 def _joint_ranges(values: list[float] | None, parser: argparse.ArgumentParser):
     """``--joint-range-deg LO HI`` (all joints) or 8 numbers (LO HI per joint) -> rad pairs."""
@@ -199,7 +218,7 @@ def add_hardware_parser(subparsers) -> None:
                    help="software joint range, LO HI for all joints or LO HI per joint "
                         "(deg, 0 = 512 counts); goals are clipped into it and the CW/CCW "
                         "angle limits; default the full -150.15..149.85 deg")
-    p.add_argument("--baudrate", type=number(7843, 1_000_000, integer=True, unit="bps"),
+    p.add_argument("--baudrate", type=baud_rate(1_000_000),
                    default=1_000_000,
                    help="bus baud rate (default 1000000, the AX-12A default)")
     p.add_argument("--timeout-ms", type=number(0, 1000, low_open=True, unit="ms"), default=35.0,

@@ -34,14 +34,13 @@ the tens of ms above, close to the SDK's own 34 ms read timeout.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import threading
 
 from jaxuvms.argtypes import number
 from jaxuvms.hardware import control_table as ct
-from jaxuvms.hardware.cli import stop_on_signals
-from jaxuvms.hardware.protocol import MAX_ID, ValueRangeError
+from jaxuvms.hardware.cli import baud_rate, stop_on_signals
+from jaxuvms.hardware.protocol import MAX_ID
 from jaxuvms.hardware.virtual import Faults, PtyServer, Timing, VirtualBus
 
 
@@ -95,17 +94,6 @@ def cmd_emulate(args) -> int:
 MAX_USB_LATENCY_MS = 1000.0  # an FTDI latency timer is 1-255 ms; more is no real adapter
 
 
-def _baudrate(text: str) -> int:
-    """A bit rate the AX-12A's Baud Rate register can be set to (``2e6 / (n + 1)``, within
-    the UART's 3 % margin), e.g. 1000000, 57600, 9600."""
-    bps = number(7843, 2_000_000, integer=True, unit="bps")(text)
-    try:
-        ct.bps_to_baud_rate(bps)
-    except ValueRangeError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return bps
-
-
 def add_emulate_parser(subparsers) -> None:
     """Register ``emulate`` on an ``argparse`` subparsers object."""
     p = subparsers.add_parser("emulate", help="virtual AX-12A servos on a pseudo-terminal",
@@ -113,7 +101,7 @@ def add_emulate_parser(subparsers) -> None:
     probability = number(0, 1)
     p.add_argument("--servos", type=number(1, MAX_ID, integer=True), default=4, metavar="N",
                    help=f"number of servos, IDs 1..N, N in 1..{MAX_ID} (default 4)")
-    p.add_argument("--baudrate", type=_baudrate, default=1_000_000,
+    p.add_argument("--baudrate", type=baud_rate(), default=1_000_000,
                    help="bus baud rate the servos are set to: 7843..2000000 bps within 3 %% "
                         "of 2000000 / (n + 1) (default 1000000; a pty ignores it, --timing "
                         "uses it for wire time)")

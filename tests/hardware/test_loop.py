@@ -495,6 +495,8 @@ def hardware_parser():
                                           "9600 in mode nn, got 16"),
     (["--emulate", "--baudrate", "2e6"], "argument --baudrate: must be an integer in [7843, "
                                          "1000000] bps, got '2e6'"),
+    (["--emulate", "--baudrate", "700000"], "argument --baudrate: baud rate = 700000 bps cannot "
+                                            "be set: the nearest register value 2 gives 666667"),
     (["--emulate", "--timeout-ms", "inf"], "argument --timeout-ms: must be a number in (0, "
                                            "1000] ms, got inf"),
     (["--emulate", "--retries", "-1"], "argument --retries: must be in [0, 10], got -1"),
