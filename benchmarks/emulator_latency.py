@@ -1,6 +1,6 @@
 """How promptly the pty emulator reads, idle and under CPU load, and what a client loses.
 
-    python benchmarks/emulator_latency.py [--packets N] [--gap-ms G] [--load K] [--client C]
+    python benchmarks/emulator_latency.py [--packets N] [--gap-ms G] [--load K] [--client C] [--out F]
 
 A client process writes N unanswered SYNC_WRITEs (goal position, four servos) to a
 :class:`~jaxuvms.hardware.virtual.PtyServer`, G ms apart (0: back to back), and prints when it
@@ -9,7 +9,8 @@ latency of a packet is its arrival stamp minus its write time (one CLOCK_MONOTON
 processes). ``--load K`` runs K busy processes meanwhile. ``--client``: ``raw`` (pyserial
 writes), ``sdk`` (dynamixel_sdk GroupSyncWrite, which clears its input before each write) or
 ``flush`` (pyserial ``reset_output_buffer`` -- tcflush TCOFLUSH -- before each write, as some
-third-party libraries do). Prints one JSON line: packets parsed of N, client flushes seen,
+third-party libraries do). Prints one JSON line (and writes it, with the command and the
+machine, to --out): packets parsed of N, client flushes seen,
 latency median / p99 / max in ms, and the load average.
 """
 
@@ -22,15 +23,13 @@ import subprocess
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+import harness
 
-from jaxuvms.hardware.virtual import PtyServer, VirtualBus  # noqa: E402
+from jaxuvms.hardware.virtual import PtyServer, VirtualBus
 
 CLIENT = """
 import json, sys, time
 port, n, gap, kind = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
-sys.path.insert(0, sys.argv[5])
 from jaxuvms.hardware import protocol as p
 packets = [p.build_sync_write(30, {i: (k % 1024).to_bytes(2, "little") for i in (1, 2, 3, 4)})
            for k in range(n)]
@@ -61,7 +60,8 @@ print(json.dumps(times))
 
 
 class StampingBus(VirtualBus):
-    """Records (arrival stamp, packet) of every packet parsed."""
+    """Records (arrival stamp, packet) of every packet parsed (through the bus's private
+    ``_dispatch``: the arrival stamp is what is measured, and only the bus sees it)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -79,7 +79,7 @@ def measure(packets: int, gap_ms: float, load: int, client: str) -> dict:
         bus = StampingBus((1, 2, 3, 4))
         with PtyServer(bus) as server:
             run = subprocess.run([sys.executable, "-c", CLIENT, server.port_name, str(packets),
-                                  str(gap_ms * 1e-3), client, ROOT],
+                                  str(gap_ms * 1e-3), client],
                                  capture_output=True, text=True, timeout=300, check=True)
             deadline = time.monotonic() + 5
             while len(bus.parsed) < packets and time.monotonic() < deadline:
@@ -107,10 +107,14 @@ def main(argv=None) -> int:
     parser.add_argument("--gap-ms", type=float, default=2.0)
     parser.add_argument("--load", type=int, default=0)
     parser.add_argument("--client", choices=("raw", "sdk", "flush"), default="raw")
+    parser.add_argument("--out", default="benchmarks/results/emulator_latency.json")
     args = parser.parse_args(argv)
     if args.packets > 1024:
         parser.error("--packets: at most 1024 (packets are told apart by their goal value)")
-    print(json.dumps(measure(args.packets, args.gap_ms, args.load, args.client)))
+    res = harness.Results(args.out, __file__, argv, measurement=None)
+    print(f"[machine] {harness.describe(res['machine'])}", flush=True)
+    res.add("measurement", measure(args.packets, args.gap_ms, args.load, args.client))
+    print(json.dumps(res["measurement"]))
     return 0
 
 
