@@ -204,8 +204,10 @@ FIELD_RANGES = {
 # step's rematerialised residuals) and a part per checkpoint slot (memory_estimate), rounded up
 # from XLA's memory_analysis (float64, CPU): NN 207 kB + 580 B per slot (2 members, 1 s and 20 s
 # at decimation 100, 2026-12-17), DL 159 kB + 810 B (8 x 1000 and 256 x 20 000 steps at
-# decimation 50, benchmarks/README.md, "Memory of the tuning gradient"). Per held-out member and
-# sample of its kept trajectory: zeta, xi, reference, tau (9 each), output and contact force (3)
+# decimation 50, benchmarks/README.md, "Memory of the tuning gradient"), FC 364 kB in all for one
+# member over its default 15 s (250 slots; the model gives 518 kB); TS (the law inside FC's
+# motion loop) not measured. Per held-out member and sample of its kept trajectory: zeta, xi,
+# reference, tau (9 each), output and contact force (3 each)
 GRADIENT_MEMBER_BYTES = 256 * 1024
 GRADIENT_SLOT_BYTES = 1024
 SAMPLE_BYTES = (4 * 9 + 3 + 3) * 8
