@@ -82,7 +82,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.argtypes import number, writable_folder
+from jaxuvms.argtypes import check_memory, number, writable_folder
 from jaxuvms.control import ALL_CONTROLLERS, MISMATCHES, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
@@ -354,6 +354,14 @@ def _atomic_write_text(path: Path, text: str):
 
 
 @functools.lru_cache(maxsize=None)
+def result_bytes(config: SweepConfig, spec: UncertaintySpec) -> int:
+    """An upper estimate of the host memory a whole sweep's results take: per member, each
+    controller's four metrics (at most 9 coordinates each), its divergence flag and step, and
+    the member's factor draws and initial state, all 8-byte numbers."""
+    per_member = len(config.controllers) * (4 * 9 + 2) + len(spec.factors) + 18
+    return 8 * per_member * config.members
+
+
 def _chunk_function(task, controller, n_steps: int, method: str):
     """jit of ``task.run`` vmapped over (plant, state0); metrics only (decimation n_steps)."""
 
@@ -654,6 +662,8 @@ def cmd_sweep(args) -> int:
             if not gains:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
                                  f"swept controllers {list(config.controllers)}")
+        check_memory(result_bytes(config, spec), f"--members {config.members} with "
+                     f"{len(config.controllers)} controller(s)")
         writable_folder(out)  # before any work: a folder that cannot take the chunks fails now
         with warnings.catch_warnings():
             warnings.showwarning = functools.partial(_show_chunk_warning, warnings.showwarning)

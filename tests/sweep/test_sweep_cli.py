@@ -90,3 +90,12 @@ def test_invalid_draws_leave_no_folder(tmp_path, capsys):
     assert main(["sweep", "--out", str(out), "--spec", str(spec), "--members", "2"]) == 2
     assert out.is_dir() and not any(out.iterdir())
 
+
+
+def test_members_whose_results_cannot_fit_in_memory_are_refused(tmp_path, capsys, no_run):
+    out = tmp_path / "out"
+    assert main(["sweep", "--out", str(out), "--members", str(2**30)]) == 2
+    line = error_line(capsys)
+    assert line.startswith(f"jaxuvms sweep: --members {2**30} with 3 controller(s) needs ~")
+    assert "GiB of memory, more than the" in line
+    assert not out.exists()
