@@ -28,6 +28,7 @@ so a resumed run continues bit for bit. Costs are counted: ``values`` (forward e
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -45,12 +46,15 @@ class LbfgsOptions:
 
     def validate(self):
         checks = [("memory", isinstance(self.memory, int) and self.memory >= 1, "an integer >= 1"),
-                  ("first_step", self.first_step > 0, "> 0"),
-                  ("max_step", self.max_step >= self.first_step, ">= first_step"),
+                  ("first_step", math.isfinite(self.first_step) and self.first_step > 0,
+                   "finite and > 0"),
+                  ("max_step", math.isfinite(self.max_step) and self.max_step >= self.first_step,
+                   "finite and >= first_step"),
                   ("c1", 0 < self.c1 < 0.5, "in (0, 0.5)"),
                   ("max_trials", isinstance(self.max_trials, int) and self.max_trials >= 1,
                    "an integer >= 1"),
-                  ("curvature_eps", self.curvature_eps >= 0, ">= 0")]
+                  ("curvature_eps", math.isfinite(self.curvature_eps) and self.curvature_eps >= 0,
+                   "finite and >= 0")]
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name}: must be {allowed}, got {getattr(self, name)!r}")

@@ -125,3 +125,9 @@ def test_options_name_the_bad_field():
         lbfgs.LbfgsOptions(first_step=1.0, max_step=0.5).validate()
     with pytest.raises(ValueError, match="c1"):
         lbfgs.LbfgsOptions(c1=0.7).validate()
+    with pytest.raises(ValueError, match=r"^first_step: must be finite and > 0, got inf"):
+        lbfgs.LbfgsOptions(first_step=float("inf"), max_step=float("inf")).validate()
+    with pytest.raises(ValueError, match=r"^max_step: must be finite and >= first_step"):
+        lbfgs.LbfgsOptions(max_step=float("nan")).validate()
+    with pytest.raises(ValueError, match=r"^curvature_eps: must be finite and >= 0, got inf"):
+        lbfgs.LbfgsOptions(curvature_eps=float("inf")).validate()
