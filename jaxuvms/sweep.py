@@ -45,9 +45,11 @@ no chunk holds no results: it takes any sweep, with or without ``resume``, whose
 replaces the old one when its first chunk is saved.
 
 Several hosts (``jax.distributed``). Members are independent, so no collective is needed
-until the report: start the same command on every host with a shared output folder, after
-``jax.distributed.initialize()`` (Slurm and Open MPI are detected; otherwise pass
-``coordinator_address``, ``num_processes`` and ``process_id``)::
+until the report: start the same command on every process with a shared output folder. From
+the command line, ``jaxuvms sweep --coordinator HOST:PORT --num-processes N --process-id I``
+(or ``--cluster auto`` under Slurm or Open MPI) joins the cluster first (``jaxuvms.cluster``;
+recipe and tested cases in ``docs/cluster.md``); from Python, call
+``jax.distributed.initialize()`` before anything else::
 
     import jax; jax.distributed.initialize()
     from jaxuvms.sweep import SweepConfig, run_sweep
@@ -55,10 +57,14 @@ until the report: start the same command on every host with a shared output fold
 
 Process ``p`` of ``P`` (``jax.process_index()``/``jax.process_count()``) runs the chunks ``c``
 with ``c % P == p`` on its own local devices (its slice of the member indices) and writes their
-files; a barrier (``multihost_utils.sync_global_devices``) then lets process 0 read every chunk
-and return the full result (the others return their part, ``complete=False``). Without
-``jax.distributed`` the same split is available explicitly: ``process_index``/
-``process_count`` arguments (job arrays), then one ``resume=True`` run merges the folder.
+files; a barrier (``jaxuvms.cluster.barrier``, at most ``barrier_timeout`` seconds) then lets
+process 0 read every chunk and return the full result, identical array for array to the
+one-process sweep (tested with 2 and 3 local processes); the others return their part,
+``complete=False``. A process that dies leaves the chunks saved so far (each file whole or
+absent); JAX ends the others after its heartbeat timeout, and ``resume=True`` on any number of
+processes completes the sweep to the same result (tested). Without ``jax.distributed`` the same
+split is available explicitly: ``process_index``/``process_count`` arguments (job arrays),
+then one ``resume=True`` run merges the folder.
 """
 
 from __future__ import annotations
@@ -83,6 +89,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxuvms.argtypes import check_memory, number, writable_folder
+from jaxuvms.cluster import (
+    DEFAULT_BARRIER_TIMEOUT,
+    add_cluster_options,
+    barrier,
+    cluster_request,
+    join,
+    leave,
+)
 from jaxuvms.control import ALL_CONTROLLERS, MISMATCHES, nominal_model, scenario_plant
 from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
@@ -396,7 +410,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
               gains: dict | None = None, out=None, resume: bool = False,
               max_chunks: int | None = None, process_index: int | None = None,
               process_count: int | None = None, devices=None, progress: bool = True,
-              workers: int = 1) -> dict:
+              workers: int = 1, barrier_timeout: float = DEFAULT_BARRIER_TIMEOUT) -> dict:
     """Run (or continue) a sweep; see the module docstring.
 
     ``gains``: ``{controller name: params}`` (e.g. from ``jaxuvms.gains.load_gains``); the
@@ -405,7 +419,9 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     ``workers``: chunks run at once on that many host threads after the first (which
     compiles); results do not depend on it. On a 2-core CPU two workers ran 4096 members of
     DL in chunks of 512 1.66x faster than one (benchmarks/README.md, "Chunks on two threads");
-    use chunks of 512 or more members.
+    use chunks of 512 or more members. ``barrier_timeout``: seconds a process of a
+    ``jax.distributed`` cluster waits for the others once its chunks are written
+    (``jaxuvms.cluster.barrier``).
     Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
     {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
     "diverged_step"}}, "timing": {...}}``; ``config`` is the validated one (controllers and
@@ -521,9 +537,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
             break
 
     if multihost and folder is not None:
-        from jax.experimental import multihost_utils
-
-        multihost_utils.sync_global_devices("jaxuvms sweep chunks written")
+        barrier("jaxuvms sweep chunks written", barrier_timeout)
         if process_index == 0:  # read every chunk the other processes wrote
             for name in config.controllers:
                 for c in range(config.n_chunks):
@@ -623,6 +637,7 @@ def add_sweep_parser(sub):
     p.add_argument("--workers", type=number(1, MAX_WORKERS, integer=True), default=1,
                    help="chunks run at once on this many threads after the first (default "
                         "%(default)s; 2 on a 2-core CPU with --chunk 512 or more)")
+    add_cluster_options(p)
     p.set_defaults(func=cmd_sweep)
     return p
 
@@ -636,6 +651,8 @@ def _show_chunk_warning(show, message, category, *args, **kwargs):
 
 
 def cmd_sweep(args) -> int:
+    """The command; on a cluster (``jaxuvms.cluster``) it joins after the checks that need no
+    JAX backend and before any computation, and leaves after process 0 wrote the report."""
     import jax
 
     jax.config.update("jax_enable_x64", args.dtype == "float64")
@@ -643,7 +660,9 @@ def cmd_sweep(args) -> int:
 
     out = Path(args.out)
     created = not out.exists()
+    request = None
     try:
+        request = cluster_request(args)
         spec = default_spec() if args.spec is None else UncertaintySpec.from_toml(args.spec)
         if args.seed is not None or args.sampler is not None:
             spec = dataclasses.replace(spec, seed=spec.seed if args.seed is None else args.seed,
@@ -653,6 +672,11 @@ def cmd_sweep(args) -> int:
                              first_index=args.first_index, duration=args.duration, dt=args.dt,
                              chunk=min(args.chunk, args.members), dtype=args.dtype,
                              task=args.task, nominal=args.nominal).validate()
+        check_memory(result_bytes(config, spec), f"--members {config.members} with "
+                     f"{len(config.controllers)} controller(s)")
+        writable_folder(out)  # before any work: a folder that cannot take the chunks fails now
+        if request is not None:
+            join(request)  # before the first JAX computation (the gains below are arrays)
         gains = None
         if args.gains is not None:
             from jaxuvms.gains import load_gains
@@ -662,30 +686,33 @@ def cmd_sweep(args) -> int:
             if not gains:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
                                  f"swept controllers {list(config.controllers)}")
-        check_memory(result_bytes(config, spec), f"--members {config.members} with "
-                     f"{len(config.controllers)} controller(s)")
-        writable_folder(out)  # before any work: a folder that cannot take the chunks fails now
         with warnings.catch_warnings():
             warnings.showwarning = functools.partial(_show_chunk_warning, warnings.showwarning)
             result = run_sweep(config, spec, gains, out=out, resume=args.resume,
-                               max_chunks=args.max_chunks, workers=args.workers)
-    except (ValueError, OSError) as exc:
+                               max_chunks=args.max_chunks, workers=args.workers,
+                               barrier_timeout=args.barrier_timeout)
+    except (ValueError, OSError) as exc:  # a joined process then leaves as cluster.py says
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2
     finally:  # a run that saved nothing leaves no folder it created (run_sweep's promise)
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()
-    if not result["complete"]:
+    if result["complete"]:
+        summary = summarize(result)
+        written = write_sweep_report(result, summary, out)
+        for line in summary_lines(summary):
+            print(line)
+        for path in written:
+            print(f"  wrote {path}")
+    elif args.max_chunks is not None or jax.process_index() == 0:
         why = ("stopped by --max-chunks" if args.max_chunks is not None else
-               f"process {jax.process_index()} of {jax.process_count()} wrote its chunks; "
-               "process 0 writes the report")
-        print(f"sweep incomplete ({why}); continue or merge with --resume --out {args.out}",
+               "chunks missing after the other processes finished")
+        print(f"sweep incomplete ({why}); continue with --resume --out {args.out}",
               file=sys.stderr)
-        return 0
-    summary = summarize(result)
-    written = write_sweep_report(result, summary, Path(args.out))
-    for line in summary_lines(summary):
-        print(line)
-    for path in written:
-        print(f"  wrote {path}")
+    else:
+        print(f"sweep: process {jax.process_index()} of {jax.process_count()} wrote its chunks; "
+              "process 0 merges them and writes the report", file=sys.stderr)
+    if request is not None:
+        barrier("jaxuvms sweep report written", args.barrier_timeout)
+        leave()
     return 0
