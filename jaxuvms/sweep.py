@@ -88,9 +88,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.argtypes import check_memory, number, writable_folder
+from jaxuvms.argtypes import check_memory, check_number, number, writable_folder
 from jaxuvms.cluster import (
     DEFAULT_BARRIER_TIMEOUT,
+    MAX_TIMEOUT,
     add_cluster_options,
     barrier,
     cluster_request,
@@ -441,6 +442,11 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     if not (isinstance(workers, int) and not isinstance(workers, bool)
             and 1 <= workers <= MAX_WORKERS):
         raise ValueError(f"workers: must be an integer in [1, {MAX_WORKERS}], got {workers!r}")
+    why = (check_number(barrier_timeout, 0, MAX_TIMEOUT, low_open=True, unit="s")
+           if isinstance(barrier_timeout, (int, float)) and not isinstance(barrier_timeout, bool)
+           else f"must be a number in (0, {MAX_TIMEOUT}] s, got {barrier_timeout!r}")
+    if why is not None:
+        raise ValueError(f"barrier_timeout: {why}")
     multihost = process_index is None and process_count is None and jax.process_count() > 1
     if process_index is None and process_count is None:
         process_index, process_count = jax.process_index(), jax.process_count()

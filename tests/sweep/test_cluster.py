@@ -198,6 +198,30 @@ def test_cluster_auto_joins_from_the_slurm_environment(tmp_path, env, straight):
     assert_same(members(out), straight)
 
 
+@pytest.mark.slow
+def test_an_error_in_one_process_ends_the_cluster(tmp_path, env):
+    """Process 1 refuses its --gains file (status 2's message), process 0 does not: process 1's
+    exit waits at JAX's shutdown barrier for --heartbeat-timeout, then JAX ends both (134)."""
+    bad = tmp_path / "gains.json"
+    bad.write_text('{"format": "nope"}')
+    out, port = tmp_path / "sweep", free_port()
+    procs = []
+    try:
+        for i in range(2):
+            extra = ["--gains", str(bad)] if i == 1 else []
+            procs.append(start(ARGS + ["--out", str(out), "--coordinator", f"127.0.0.1:{port}",
+                                       "--num-processes", "2", "--process-id", str(i),
+                                       "--heartbeat-timeout", "5", *extra],
+                               tmp_path / f"e{i}.log", env))
+        codes = finish(procs, time.monotonic() + DEADLINE)
+    finally:
+        kill(procs)
+    texts = [(tmp_path / f"e{i}.log").read_text() for i in range(2)]
+    assert "jaxuvms sweep: format: expected 'jaxuvms-gains/1', got 'nope'" in texts[1]
+    assert codes == [-signal.SIGABRT, -signal.SIGABRT], "\n".join(texts)
+    assert not (out / "report.md").exists()
+
+
 # ---------------------------------------------------------------- option checks, in-process
 
 @pytest.mark.parametrize("argv, message", [
@@ -250,3 +274,13 @@ def test_cluster_auto_without_a_cluster_names_the_options(tmp_path, env):
             "environment found") in done.stderr, done.stderr
     assert "give --coordinator, --num-processes and --process-id instead" in done.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("timeout", [0, -1.0, float("nan"), float("inf"), "60", True])
+def test_run_sweep_refuses_a_bad_barrier_timeout(timeout):
+    from jaxuvms.sweep import SweepConfig, run_sweep
+
+    with pytest.raises(ValueError, match=r"^barrier_timeout: must be (a number )?in "
+                                         r"\(0, 2592000\] s, got "):
+        run_sweep(SweepConfig(controllers=("BS",), members=1), barrier_timeout=timeout,
+                  progress=False)
