@@ -29,7 +29,7 @@ from jaxuvms.hardware.cli import run_and_report
 from jaxuvms.hardware.loop import CSV_NAME, SUMMARY_NAME, LoopConfig, csv_columns, load_samples
 from jaxuvms.hardware.virtual import Faults
 
-from .test_loop import IDS, controller, make_rig, torque_bytes
+from .test_loop import IDS, controller, make_rig, packets, torque_bytes
 
 RATE, DURATION, CYCLES = 100.0, 0.3, 30
 CONFIRMED = "torque off confirmed"
@@ -157,21 +157,12 @@ def test_fault_matrix(name, tmp_path, capsys):
         assert torque_bytes(vbus) == [1, 1, 1, 1]
     else:  # the broadcast torque-off was heard, confirmed or not
         assert torque_bytes(vbus) == [0, 0, 0, 0]
-    enabled = [pk for pk in _packets(bytes(port.written)) if pk.code == p.Instruction.SYNC_WRITE
+    enabled = [pk for pk in packets(bytes(port.written)) if pk.code == p.Instruction.SYNC_WRITE
                and pk.params[0] == 24 and pk.params[3] == 1]
     assert bool(enabled) == case.enabled
     if case.flagged is not None:  # the faulting servo's status carried the bit: confirmed
         servo, flag = case.flagged
         assert details[servo] == f"{CONFIRMED} (servo reports {flag})"
-
-
-def _packets(written: bytes):
-    out, i = [], 0
-    while i < len(written):
-        size = written[i + 3] + 4
-        out.append(p.decode_packet(written[i:i + size]))
-        i += size
-    return out
 
 
 # --- the log: a full disk, an unwritable folder -------------------------------------------------
@@ -258,7 +249,7 @@ def test_log_on_a_full_device_never_arms_the_servos(tmp_path, capsys):
     assert summary["stop_reason"] == "log_failure" and summary["cycles"] == 0
     assert summary["servos"] is None and summary["torque_off"] == {str(i): True for i in IDS}
     assert not any(pk.code in (p.Instruction.SYNC_WRITE, p.Instruction.WRITE)
-                   and pk.params[0] != 24 for pk in _packets(bytes(port.written)))
+                   and pk.params[0] != 24 for pk in packets(bytes(port.written)))
 
 
 @pytest.mark.parametrize("make_out", [
