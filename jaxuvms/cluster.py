@@ -7,7 +7,7 @@
 - ``--cluster auto``: ``jax.distributed.initialize()`` finds them itself, from Slurm
   (``srun``: ``SLURM_JOB_ID``, ``SLURM_STEP_NODELIST``, ``SLURM_NTASKS``, ``SLURM_PROCID``,
   ``SLURM_LOCALID``; the coordinator is the step's first node), Open MPI (``mpirun``:
-  ``OMPI_MCA_orte_hpn_uri`` and ``OMPI_COMM_WORLD_*``) or ``JAX_COORDINATOR_ADDRESS`` with the
+  ``OMPI_MCA_orte_hnp_uri`` and ``OMPI_COMM_WORLD_*``) or ``JAX_COORDINATOR_ADDRESS`` with the
   others. Under Slurm and Open MPI JAX then gives each process only the GPU of its local rank
   (one task per GPU); set ``JAX_LOCAL_DEVICE_IDS`` to give a process several.
 
