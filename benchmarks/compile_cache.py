@@ -9,6 +9,7 @@ average are written to the JSON after each run.
     python benchmarks/compile_cache.py                       # reproduce, sweep, tune
     python benchmarks/compile_cache.py --cases sweep tune    # some of them
     python benchmarks/compile_cache.py --cases sweep --sweep-members 8 --sweep-duration 1
+    python benchmarks/compile_cache.py --cases tune --tune-args "--controller NN --members 2"
 """
 
 from __future__ import annotations
@@ -27,10 +28,10 @@ import harness
 def cases(args) -> dict:
     """name -> the command's arguments after ``jaxuvms`` (``{out}`` is the run's folder)."""
     return {
-        "reproduce": ["reproduce", "--out", "{out}"],
+        "reproduce": ["reproduce", "--out", "{out}", *shlex.split(args.reproduce_args)],
         "sweep": ["sweep", "--out", "{out}", "--members", str(args.sweep_members),
                   "--duration", f"{args.sweep_duration:g}"],
-        "tune": ["tune", "--out", "{out}", "--iterations", "1"],
+        "tune": ["tune", "--out", "{out}", "--iterations", "1", *shlex.split(args.tune_args)],
     }
 
 
@@ -58,6 +59,10 @@ def main(argv=None) -> int:
                     default=["reproduce", "sweep", "tune"])
     ap.add_argument("--sweep-members", type=int, default=16)
     ap.add_argument("--sweep-duration", type=float, default=2.0)
+    ap.add_argument("--reproduce-args", default="",
+                    help="more options of reproduce, e.g. '--no-tasks --no-bench --duration 10'")
+    ap.add_argument("--tune-args", default="",
+                    help="more options of tune, e.g. '--controller NN --members 2'")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per run")
     ap.add_argument("--out", default="benchmarks/results/compile_cache.json")
     args = ap.parse_args(argv)
