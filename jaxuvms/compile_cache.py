@@ -13,8 +13,9 @@ Every program is cached, however short its compile (``jax_persistent_cache_min_c
 = 0``): the closed loops of this package compile in seconds each and there are dozens. Entries
 are keyed by JAX on the program, the JAX/XLA versions, the backend and the compile options, so a
 folder can be shared between runs, projects and float32/float64; deleting it only costs the next
-run its compile time. Several processes (``sweep --workers``, a cluster's processes on one shared
-folder) may use one folder: JAX writes each entry atomically.
+run its compile time. Several processes may use one folder: JAX writes each entry atomically.
+On a ``jax.distributed`` cluster JAX writes entries from process 0 only, and a program's key
+includes its devices, so the other processes compile again on every run (docs/cluster.md).
 
 The library itself changes no JAX setting on import. To use the cache from Python, do what
 :func:`enable` does, once, before the first compilation::
