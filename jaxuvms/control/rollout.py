@@ -47,7 +47,7 @@ import jax.numpy as jnp
 
 from jaxuvms.control.interface import Controller, all_finite
 from jaxuvms.control.references import joint_task, step_time
-from jaxuvms.dynamics import DEFAULT_DT, State, UVMSParams, _checks, state_is_valid, step
+from jaxuvms.dynamics import DEFAULT_DT, State, UVMSParams, checks, state_is_valid, step
 from jaxuvms.dynamics.recursive import param_entries
 
 DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member counts as diverged
@@ -127,7 +127,7 @@ def closed_loop(controller: Controller, ctrl_params, nominal: UVMSParams, plant:
     finite and > 0 when it is a Python or NumPy number; a JAX array or traced ``dt`` is not
     checked.
     """
-    _checks.step_size(dt)
+    checks.step_size(dt)
     return _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps=n_steps, dt=dt,
                         reference=reference, decimation=decimation, checkpoint=checkpoint,
                         max_abs=max_abs, method=method, output=output, contact=contact,
@@ -143,13 +143,10 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
                  decimation, checkpoint, max_abs, method, output, contact, contact_params,
                  error) -> ClosedLoop:
     """``closed_loop``, jitted; its argument checks run when it is traced."""
-    _checks.count("n_steps", n_steps)
-    _checks.count("decimation", decimation)
-    if n_steps % decimation:
-        raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
-    _checks.params("nominal", nominal)
-    _checks.params("plant", plant)
-    _checks.state("state0", state0)
+    checks.sampling(n_steps, decimation)
+    checks.params("nominal", nominal)
+    checks.params("plant", plant)
+    checks.state("state0", state0)
     dtype = state0.zeta.dtype
     dt = jnp.asarray(dt, dtype)  # t = k dt in the state's precision (float32 runs stay float32)
     zeros = jnp.zeros(9, dtype)
@@ -166,7 +163,7 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         sensed = {"f_contact": f_ee} if measures else {}
         cnew, tau = controller.update(ctrl_params, cstate, nominal, state.zeta, state.xi, ref, dt,
                                       **sensed)
-        _checks.vector(f"tau returned by {controller.name}.update", tau, 9, _checks.TAU)
+        checks.vector(f"tau returned by {controller.name}.update", tau, 9, checks.TAU)
         new = step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
         valid = alive & state_is_valid(new, max_abs, dt) & all_finite((tau, cnew))
         e = ref.pos - y if error is None else error(k, dt, ref, y, f_ee)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import _checks
+from jaxuvms.dynamics import checks
 from jaxuvms.dynamics import hydrodynamics as hydro
 from jaxuvms.dynamics import recursive
 from jaxuvms.dynamics.kinematics import (
@@ -64,7 +64,7 @@ def _generalized(jac, wrenches):
 
 def mass_matrix(params: UVMSParams, zeta):
     """M(zeta) (9, 9): rigid-body plus added inertia, symmetric positive definite."""
-    _checks.model(params, zeta)
+    checks.model(params, zeta)
     jac = body_jacobians(params, zeta[6:9])
     m_body = _rigid_inertia(params) + params.added_mass
     return jnp.einsum("bki,bkl,blj->ij", jac, m_body, jac)
@@ -76,7 +76,7 @@ def coriolis_matrix(params: UVMSParams, zeta, xi):
     ``C xi`` is the velocity-product (Coriolis and centripetal) force, rigid and added mass;
     the added-mass part uses the velocity relative to the current.
     """
-    _checks.model(params, zeta, xi)
+    checks.model(params, zeta, xi)
     jac, jac_dot, _, nu, nu_c = _body_state(params, zeta, xi)
     m_rb = _rigid_inertia(params)
     m_body = m_rb + params.added_mass
@@ -89,7 +89,7 @@ def coriolis_matrix(params: UVMSParams, zeta, xi):
 
 def current_forces(params: UVMSParams, zeta, xi):
     """H_c (9,): the added-mass terms a constant current adds beyond ``C(zeta, xi) xi``."""
-    _checks.model(params, zeta, xi)
+    checks.model(params, zeta, xi)
     jac, _, _, nu, nu_c = _body_state(params, zeta, xi)
     nu_r = nu - nu_c
     w_cross_vc = jnp.concatenate(
@@ -110,14 +110,14 @@ def _damping_wrenches(params: UVMSParams, nu_r):
 
 def damping(params: UVMSParams, zeta, xi):
     """D(zeta, xi) (9,): vehicle damping (2.28) and link cross-flow drag (2.29)-(2.32)."""
-    _checks.model(params, zeta, xi)
+    checks.model(params, zeta, xi)
     jac, _, _, nu, nu_c = _body_state(params, zeta, xi)
     return _generalized(jac, _damping_wrenches(params, nu - nu_c))
 
 
 def restoring(params: UVMSParams, zeta):
     """G(zeta) (9,): weight and buoyancy of all bodies in generalized coordinates, (2.37)."""
-    _checks.model(params, zeta)
+    checks.model(params, zeta)
     jac = body_jacobians(params, zeta[6:9])
     return _generalized(jac, hydro.restoring_wrenches(params, body_rotations(params, zeta)))
 
@@ -128,7 +128,7 @@ def mass_matrix_and_bias(params: UVMSParams, zeta, xi):
     The bias is evaluated body by body (Kirchhoff form ``nu x* (M nu)``, i.e. recursive
     Newton-Euler with ``xi_dot = 0``) instead of through the C matrix.
     """
-    _checks.model(params, zeta, xi)
+    checks.model(params, zeta, xi)
     jac, jac_dot, rotations, nu, nu_c = _body_state(params, zeta, xi)
     m_rb = _rigid_inertia(params)
     m_a = params.added_mass
@@ -181,7 +181,7 @@ def bias_forces(params: UVMSParams, zeta, xi):
 
 def end_effector_force(params: UVMSParams, zeta, f_ee):
     """Generalized force ``J_e^T f_ee`` of an inertial-frame force on the end-effector."""
-    _checks.vector("f_ee", f_ee, 3, _checks.F_EE)
+    checks.vector("f_ee", f_ee, 3, checks.F_EE)
     return end_effector_jacobian(params, zeta).T @ f_ee
 
 
@@ -204,12 +204,12 @@ def forward_dynamics(params: UVMSParams, zeta, xi, tau, f_ee=None):
 
 def inverse_dynamics(params: UVMSParams, zeta, xi, xi_dot):
     """tau (9,) that produces ``xi_dot``: ``M xi_dot + h(zeta, xi)`` (no end-effector force)."""
-    _checks.vector("xi_dot", xi_dot, 9, _checks.XI_DOT)
+    checks.vector("xi_dot", xi_dot, 9, checks.XI_DOT)
     mass, bias = mass_matrix_and_bias(params, zeta, xi)
     return mass @ xi_dot + bias
 
 
 def kinetic_energy(params: UVMSParams, zeta, xi):
     """0.5 xi^T M xi, rigid plus added mass (the fluid's kinetic energy in still water)."""
-    _checks.vector("xi", xi, 9, _checks.XI)
+    checks.vector("xi", xi, 9, checks.XI)
     return 0.5 * xi @ mass_matrix(params, zeta) @ xi

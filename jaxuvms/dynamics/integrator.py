@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import _checks, recursive
+from jaxuvms.dynamics import checks, recursive
 from jaxuvms.dynamics.kinematics import gimbal_lock
 from jaxuvms.dynamics.params import UVMSParams
 
@@ -36,7 +36,7 @@ class State(NamedTuple):
 @jax.jit
 def state_derivative(params: UVMSParams, state: State, tau, f_ee=None) -> State:
     """(zeta_dot, xi_dot)."""
-    _checks.inputs(params, state.zeta, state.xi, tau, f_ee)
+    checks.inputs(params, state.zeta, state.xi, tau, f_ee)
     f_ee = None if f_ee is None else recursive.entries(f_ee)
     zeta_dot, xi_dot = recursive.derivative(params, recursive.entries(state.zeta),
                                             recursive.entries(state.xi),
@@ -57,7 +57,7 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
     """
     if method not in METHODS:
         raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
-    _checks.step_size(dt)
+    checks.step_size(dt)
     return _step(params, state, tau, dt, f_ee, method)
 
 
@@ -65,7 +65,7 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
 def _step(params, state, tau, dt, f_ee, method):
     """``step``, jitted: compiled once per shape (also when called eagerly, op by op the
     scalar form would dispatch thousands of tiny operations), inlined when traced."""
-    _checks.inputs(params, state.zeta, state.xi, tau, f_ee)
+    checks.inputs(params, state.zeta, state.xi, tau, f_ee)
     params = recursive.param_entries(params)  # sliced once per step, not per stage
     tau = recursive.entries(tau)
     f_ee = None if f_ee is None else recursive.entries(f_ee)
@@ -137,7 +137,7 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
     Python or NumPy number (a JAX array or traced ``dt`` is not checked). Bad arguments raise
     ``ValueError`` naming them.
     """
-    _checks.step_size(dt)
+    checks.step_size(dt)
     return _rollout(params, state0, tau, n_steps=n_steps, dt=dt, decimation=decimation,
                     method=method)
 
@@ -145,13 +145,10 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
 @functools.partial(jax.jit, static_argnames=("n_steps", "decimation", "method"))
 def _rollout(params, state0, tau, n_steps, dt, decimation, method):
     """``rollout``, jitted; the shape and static-argument checks run when it is traced."""
-    _checks.count("n_steps", n_steps)
-    _checks.count("decimation", decimation)
-    if n_steps % decimation:
-        raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
-    _checks.params("params", params)
-    _checks.state("state0", state0)
-    _checks.vector("tau", tau, 9, _checks.TAU)
+    checks.sampling(n_steps, decimation)
+    checks.params("params", params)
+    checks.state("state0", state0)
+    checks.vector("tau", tau, 9, checks.TAU)
 
     entries = recursive.param_entries(params)  # sliced once, not at every step
 

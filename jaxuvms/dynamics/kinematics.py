@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.dynamics import _checks
+from jaxuvms.dynamics import checks
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import rot_x, rot_y, rot_z, skew
 
@@ -184,8 +184,8 @@ def body_jacobians(params: UVMSParams, q):
 
     These are the (2.7)-(2.8) Jacobians ``[J_Lc,i; J_A,i]`` stacked; they depend on q only.
     """
-    _checks.params("params", params)
-    _checks.vector("q", q, 3, _checks.Q)
+    checks.params("params", params)
+    checks.vector("q", q, 3, checks.Q)
     chain = arm_chain(params, q)
     mask = jnp.asarray(_BODY_JOINT_MASK, q.dtype)
     jac_vehicle_frame = jax.vmap(_point_jacobian, in_axes=(0, None, 0))(
@@ -205,14 +205,14 @@ def body_rotations(params: UVMSParams, zeta):
 
 def end_effector_position(params: UVMSParams, zeta):
     """Inertial position (3,) of the end-effector (tip of link 3)."""
-    _checks.model(params, zeta)
+    checks.model(params, zeta)
     chain = arm_chain(params, zeta[6:9])
     return zeta[:3] + body_to_inertial_rotation(zeta[3:6]) @ chain["tip"]
 
 
 def end_effector_jacobian(params: UVMSParams, zeta):
     """(3, 9) Jacobian mapping xi to the end-effector's inertial velocity."""
-    _checks.model(params, zeta)
+    checks.model(params, zeta)
     chain = arm_chain(params, zeta[6:9])
     jac = _point_jacobian(chain["tip"], chain, jnp.ones(3, zeta.dtype))
     return body_to_inertial_rotation(zeta[3:6]) @ jac[:3]
@@ -220,7 +220,7 @@ def end_effector_jacobian(params: UVMSParams, zeta):
 
 def end_effector_jacobian_dot_xi(params: UVMSParams, zeta, xi):
     """``J_dot(zeta, zeta_dot) xi`` (3,): the end-effector acceleration at ``xi_dot = 0``."""
-    _checks.model(params, zeta, xi)
+    checks.model(params, zeta, xi)
     zeta_dot = coordinate_rates(zeta, xi)
     _, jdot = jax.jvp(lambda z: end_effector_jacobian(params, z), (zeta,), (zeta_dot,))
     return jdot @ xi

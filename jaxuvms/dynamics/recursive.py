@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
-from jaxuvms.dynamics import _checks
+from jaxuvms.dynamics import checks
 from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import cholesky_factor_entries, cholesky_solve_factored
@@ -538,6 +538,6 @@ def mass_matrix_and_bias(p: UVMSParams, zeta, xi):
 @jax.jit
 def forward_dynamics(p: UVMSParams, zeta, xi, tau, f_ee=None):
     """xi_dot (9,) of (2.38) by CRBA + RNEA: ``M^-1 (tau + J_e^T f_ee - h)``."""
-    _checks.inputs(p, zeta, xi, tau, f_ee)
+    checks.inputs(p, zeta, xi, tau, f_ee)
     f_ee = None if f_ee is None else entries(f_ee)
     return jnp.stack(derivative(p, entries(zeta), entries(xi), entries(tau), f_ee)[1], -1)

@@ -66,6 +66,15 @@ def count(name: str, value, low: int = 1) -> None:
         raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
 
 
+def sampling(n_steps, decimation) -> None:
+    """``n_steps`` and ``decimation`` integers >= 1, ``n_steps`` a multiple of ``decimation``
+    (a rollout keeps one sample every ``decimation`` steps)."""
+    count("n_steps", n_steps)
+    count("decimation", decimation)
+    if n_steps % decimation:
+        raise ValueError(f"n_steps ({n_steps}) must be a multiple of decimation ({decimation})")
+
+
 def step_size(value, name: str = "dt") -> None:
     """A step that is a Python or NumPy number must be finite and > 0 (seconds); a JAX array
     or tracer is not checked (its value is unknown at trace time)."""
