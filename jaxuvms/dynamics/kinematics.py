@@ -94,12 +94,11 @@ def gimbal_lock(zeta, xi=None, dt=None, cos_margin: float = GIMBAL_LOCK_COS,
         |cos theta| * max_step <= dt |w|        (e.g. |cos theta| <= 1e-3 at 1 ms, w = 0.1 rad/s)
 
     in which the Euler angles outrun the step while the body itself turns by only ``dt |w|``.
-    Measured on the rigid seed model without gravity, p = r = 0.1 rad/s (the body turning
-    1.4e-4 rad per 1 ms step): the orientation after one RK4 step at the band's edge
-    (``max_step = 0.1``) differs from a 1000x finer integration by 1.4e-10 rad; at 1 rad per
-    step by 6e-7 rad, at 3.3 rad by 3e-5 rad (a fifth of the step's turn); started at
-    theta = 90 deg itself (the clamp), phi and psi jump by 50 rad in one step.
-    tests/dynamics/test_gimbal_band.py checks the edge (to 1e-8) and the flags.
+    On the rigid seed model without gravity, p = r = 0.1 rad/s (the body turning 1.4e-4 rad
+    per 1 ms step), one RK4 step just outside the band (at 0.9 of ``max_step``) agrees with a
+    1000x finer integration to 1e-8 rad, while a start at theta = 90 deg itself (the clamp)
+    makes phi and psi jump by 50 rad in one step; tests/dynamics/test_gimbal_band.py checks
+    both and the flags.
     """
     cos_theta = jnp.abs(jnp.cos(zeta[..., 4]))
     singular = cos_theta <= cos_margin

@@ -8,7 +8,8 @@ option is checked when parsed (exit status 2 and one line naming the option and 
 Serving (:class:`~jaxuvms.hardware.virtual.PtyServer`): one thread blocks in ``select`` on the
 pty and stamps what it reads on arrival; another parses it at those times, steps the servos
 (plain Python, no JAX) and answers. Nothing ticks while the servos are at rest. Measured on
-the 2-core machine of this repository, background load average 11-14 (other jobs):
+an AMD EPYC (Zen 3, AVX2), 2 cores, background load average 11-14 (other jobs), 2026-12-17,
+with ``python benchmarks/emulator_latency.py`` and the options named below:
 
 * idle CPU (``/proc/<pid>/stat`` utime + stime over 10 s, 5 s after start): 13.8 % of a core
   before (it woke every 10 ms to compute 10 servo ticks), 0 clock ticks (< 0.1 %) now;
