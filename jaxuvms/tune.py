@@ -206,7 +206,9 @@ FIELD_RANGES = {
 # at decimation 100, 2026-12-17), DL 159 kB + 810 B (8 x 1000 and 256 x 20 000 steps at
 # decimation 50, benchmarks/README.md, "Memory of the tuning gradient"), FC 364 kB in all for one
 # member over its default 15 s (250 slots; the model gives 518 kB); TS (the law inside FC's
-# motion loop) not measured. Per held-out member and sample of its kept trajectory: zeta, xi,
+# motion loop) not measured. DL's figure comes from a benchmark; NN's and FC's from one-off
+# memory_analysis() calls on the compiled gradient (no command kept: re-measure before relying
+# on more than the order of magnitude). Per held-out member and sample of its kept trajectory: zeta, xi,
 # reference, tau (9 each), output and contact force (3 each)
 GRADIENT_MEMBER_BYTES = 256 * 1024
 GRADIENT_SLOT_BYTES = 1024
