@@ -35,10 +35,15 @@ instead of ``index`` (body indices); neither means every body. Its ``target`` is
 ``MODEL_TARGETS``: the per-body fields that ``UVMSParams`` and ``ModelParams`` share (``mass``,
 ``inertia``, ``volume``, ``added_mass``, ``linear_damping``, ``quadratic_damping``,
 ``drag_coefficient``; each scaled per body, a body's 6 damping entries or 6x6 added mass as a
-whole), ``current`` and the current's ``current_speed``/``current_direction``; the
-initial-state targets are refused (a model run starts at rest at ``hold_and_sway``'s zero
-start). An unknown body is refused naming the factor and the model's bodies; a factor with
-``bodies`` on the seed is refused too (the seed's factors use ``index``). In TOML::
+whole), ``current`` and the current's ``current_speed``/``current_direction``, and the start
+state ``zeta0``/``xi0`` (absolute offsets from ``hold_and_sway``'s start at rest, every
+coordinate zero). A start-state factor names ``coordinates``, a list of the model's
+coordinate names (``model_coordinate_names``: ``studies.models.coordinates``, i.e. ``x y z phi
+theta psi`` of a floating base, or ``roll pitch yaw`` for the three angles, then the joint
+names of ``Structure.joints``), instead of ``index``; neither means every coordinate. An
+unknown body or coordinate is refused naming the factor and the allowed names; a factor with
+``bodies`` or ``coordinates`` on the seed is refused too (the seed's factors use ``index``),
+and so is a start-state factor with ``index`` on a model (its coordinates are named). In TOML::
 
     [[factors]]
     name = "vehicle_mass"
@@ -47,12 +52,23 @@ start). An unknown body is refused naming the factor and the model's bodies; a f
     low = 0.95
     high = 1.05
 
+    [[factors]]
+    name = "elbow0"
+    target = "zeta0"
+    coordinates = ["axis_c"]
+    mode = "absolute"
+    low = -0.02
+    high = 0.02
+
 ``default_model_spec(model)`` is the seed's ``default_spec()`` carried over by one rule: each
 relative factor of a per-body field keeps its law and spread, its vehicle factor (``index``
 (0,)) applied to the base body of a floating base (dropped for a fixed base), its link factor
 to every other body, and a factor over all entries (damping, drag) to every body; the current's
 speed and heading factors as they are (around the 0.2 m/s current of
-``with_plant_current``); the initial-state offsets dropped.
+``with_plant_current``); the seed's start offsets carried over by name: its ``x0``, ``y0``,
+``z0`` factors on a floating base's ``x``, ``y``, ``z`` (dropped for a fixed base), and its
+joint-offset law (the three of ``q1``-``q3`` are one law, U(-0.02, 0.02) rad) once per joint
+of the model, named ``<joint>_0`` (m for a prismatic joint).
 
 The controllers' nominal model is not sampled: they keep
 ``nominal_model(scenario_plant("default"), "default")`` and never see the sampled truth.
@@ -81,6 +97,8 @@ from jaxuvms.control.references import joint_task_initial_zeta
 from jaxuvms.dynamics import State, UVMSParams, validate
 from jaxuvms.dynamics.model import Model, ModelParams, field_shapes, validate_model
 from jaxuvms.dynamics.params import FIELD_SHAPES
+from jaxuvms.studies.models import BASE_COORDINATES
+from jaxuvms.studies.models import coordinates as model_coordinates
 
 METHODS = ("sobol", "lhs", "random")
 DISTRIBUTIONS = ("uniform", "normal", "lognormal")
@@ -94,7 +112,9 @@ _SIGNED_FIELDS = ("buoyancy_offset", "base_position", "current")
 # targets of a factor on any Model: per-body fields of both parameter sets, and the current
 MODEL_BODY_TARGETS = ("mass", "inertia", "volume", "added_mass", "linear_damping",
                       "quadratic_damping", "drag_coefficient")
-MODEL_TARGETS = MODEL_BODY_TARGETS + ("current",) + CURRENT_TARGETS
+MODEL_TARGETS = MODEL_BODY_TARGETS + ("current",) + CURRENT_TARGETS + tuple(STATE_TARGETS)
+# other names a start-state factor may give a floating base's Euler angles (2.2)
+ANGLE_ALIASES = {"roll": "phi", "pitch": "theta", "yaw": "psi"}
 HELD_OUT_OFFSET = 1_000_000  # first member index of held-out ensembles
 MAX_INDEX = 2**30  # scipy's Sobol' generator has 30 bits
 FORMAT = "jaxuvms-uncertainty/1"
@@ -136,6 +156,7 @@ class Factor:
     mode: str = "relative"
     index: tuple | None = None
     bodies: tuple | None = None  # body names of a Model (module docstring), instead of index
+    coordinates: tuple | None = None  # coordinate names of a Model (zeta0, xi0), not index
 
     def __post_init__(self):
         def bad(field, why):
@@ -183,6 +204,20 @@ class Factor:
                 bad("bodies", f"must be a non-empty list of distinct body names, "
                               f"got {self.bodies!r}")
             object.__setattr__(self, "bodies", names)
+        if self.coordinates is not None:
+            if self.index is not None:
+                bad("coordinates", "give coordinates (names) or index (coordinate indices), "
+                                   "not both")
+            if self.target not in STATE_TARGETS:
+                bad("coordinates", f"only for the start-state targets {tuple(STATE_TARGETS)}, "
+                                   f"got target {self.target!r}")
+            names = tuple(self.coordinates) if isinstance(self.coordinates, (tuple, list)) \
+                else None
+            if not names or any(not isinstance(c, str) or not c for c in names) \
+                    or len(set(names)) != len(names):
+                bad("coordinates", f"must be a non-empty list of distinct coordinate names, "
+                                   f"got {self.coordinates!r}")
+            object.__setattr__(self, "coordinates", names)
         if self.std < 0:
             bad("std", f"must be >= 0 (a standard deviation), got {self.std}")
         if self.distribution == "uniform":
@@ -238,10 +273,11 @@ class Factor:
     def to_dict(self) -> dict:
         d = {k: v for k, v in asdict(self).items()}
         d["index"] = None if self.index is None else list(self.index)
-        if self.bodies is None:
-            del d["bodies"]  # the seed's factors (their manifests as before)
-        else:
-            d["bodies"] = list(self.bodies)
+        for key in ("bodies", "coordinates"):
+            if d[key] is None:
+                del d[key]  # the seed's factors (their manifests as before)
+            else:
+                d[key] = list(d[key])
         return d
 
 
@@ -384,8 +420,8 @@ def _check_overlaps(factors):
             entries = set(f.index if f.index is not None else range(3))
             if entries & {0, 1}:
                 entries |= set(CURRENT_TARGETS)
-        elif f.bodies is not None:  # names: checked against index ones on the model
-            group, entries = f.target, set(f.bodies)
+        elif f.bodies is not None or f.coordinates is not None:  # names: checked on the model
+            group, entries = f.target, set(f.bodies or f.coordinates)
         else:
             group = f.target
             entries = set(f.index if f.index is not None else range(_target_length(f.target) or 1))
@@ -538,6 +574,7 @@ def check_draws(spec: UncertaintySpec, base: UVMSParams | None = None) -> None:
     names the factor's entry (``factors[<i>]``), that range and the field that fails. ``base``
     as in ``sample_ensemble``. Costs two plant validations per factor, whatever the ensemble.
     """
+    _refuse_bodies(spec)
     base = scenario_plant("default") if base is None else base
     neutral = np.array([1.0 if f.mode == "relative" else 0.0 for f in spec.factors])
     for j, f in enumerate(spec.factors):
@@ -600,9 +637,20 @@ def _checked_dtype(dtype):
 
 def _refuse_bodies(spec: UncertaintySpec) -> None:
     for j, f in enumerate(spec.factors):
-        if f.bodies is not None:
-            raise ValueError(f"factors[{j}].bodies ({f.name!r}): body names address a model's "
-                             f"bodies (--model); the seed's factors use index")
+        for key, what in (("bodies", "bodies"), ("coordinates", "coordinates")):
+            if getattr(f, key) is not None:
+                raise ValueError(f"factors[{j}].{key} ({f.name!r}): {what} names address a "
+                                 f"model's {what} (--model); the seed's factors use index")
+
+
+def model_coordinate_names(structure) -> dict:
+    """``{name: coordinate index}`` a start-state factor of a model may give: the names of
+    ``studies.models.coordinates`` (``x y z phi theta psi`` of a floating base, then the
+    joints), and ``roll pitch yaw`` for ``phi theta psi``."""
+    names = {c: i for i, c in enumerate(model_coordinates(structure)[0])}
+    if structure.base == "floating":
+        names.update({alias: names[c] for alias, c in ANGLE_ALIASES.items()})
+    return names
 
 
 def _model_entries(spec: UncertaintySpec, structure) -> list:
@@ -615,7 +663,19 @@ def _model_entries(spec: UncertaintySpec, structure) -> list:
         if f.target not in MODEL_TARGETS:
             raise ValueError(f"{where}.target: on a model must be one of {MODEL_TARGETS}, got "
                              f"{f.target!r}")
-        if f.bodies is not None:
+        if f.target in STATE_TARGETS:
+            allowed = model_coordinate_names(structure)
+            if f.index is not None:
+                raise ValueError(f"{where}.index: a start-state factor of a model names its "
+                                 f"coordinates (coordinates = [...]), one or more of "
+                                 f"{list(allowed)}; got index {list(f.index)}")
+            unknown = [c for c in f.coordinates or () if c not in allowed]
+            if unknown:
+                raise ValueError(f"{where}.coordinates: no coordinate {unknown[0]!r} in model "
+                                 f"{structure.name!r}; its coordinates are {list(allowed)}")
+            entries.append(None if f.coordinates is None else
+                           tuple(allowed[c] for c in f.coordinates))
+        elif f.bodies is not None:
             unknown = [b for b in f.bodies if b not in structure.bodies]
             if unknown:
                 raise ValueError(f"{where}.bodies: no body {unknown[0]!r} in model "
@@ -628,27 +688,31 @@ def _model_entries(spec: UncertaintySpec, structure) -> list:
             entries.append(f.index)
         else:
             entries.append(f.index)
-    claimed: dict[str, dict] = {}  # each body entry at most one factor, names resolved
+    claimed: dict[str, dict] = {}  # each body or coordinate entry at most one factor
+    names = {t: structure.bodies for t in MODEL_BODY_TARGETS}
+    names.update(dict.fromkeys(STATE_TARGETS, model_coordinates(structure)[0]))
     for j, (f, idx) in enumerate(zip(spec.factors, entries)):
-        if f.target not in MODEL_BODY_TARGETS:
+        if f.target not in names:
             continue  # the current: checked with the spec
         taken = claimed.setdefault(f.target, {})
-        mine = set(range(nb) if idx is None else idx)
+        mine = set(range(len(names[f.target])) if idx is None else idx)
         shared = mine & set(taken)
         if shared:
-            raise ValueError(f"factors[{j}] ({f.name!r}): drives body "
-                             f"{structure.bodies[min(shared)]!r} of {f.target!r}, which "
+            what = "body" if f.target in MODEL_BODY_TARGETS else "coordinate"
+            raise ValueError(f"factors[{j}] ({f.name!r}): drives {what} "
+                             f"{names[f.target][min(shared)]!r} of {f.target!r}, which "
                              f"factors[{taken[min(shared)]}] already drives (each entry at most "
                              f"one factor)")
         taken.update(dict.fromkeys(mine, j))
     return entries
 
 
-def _host_model_plants(spec: UncertaintySpec, draws: np.ndarray, base: Model) -> dict:
-    """The model plants' fields ``{name: (n, *shape)}`` in float64 for draws ``(n, dim)``."""
-    structure = base.structure
-    entries = _model_entries(spec, structure)
-    shapes = field_shapes(structure)
+def _host_model_plants(spec: UncertaintySpec, draws: np.ndarray, base: Model,
+                       entries: list) -> dict:
+    """The model plants' fields ``{name: (n, *shape)}`` in float64 for draws ``(n, dim)``;
+    ``entries`` per factor as ``_model_entries`` resolves them (the start-state factors are
+    left to the caller)."""
+    shapes = field_shapes(base.structure)
     n = draws.shape[0]
     host = {k: np.broadcast_to(np.asarray(getattr(base.params, k), np.float64),
                                (n,) + shapes[k]).copy() for k in shapes}
@@ -659,11 +723,14 @@ def _host_model_plants(spec: UncertaintySpec, draws: np.ndarray, base: Model) ->
 def check_model_draws(spec: UncertaintySpec, base: Model) -> None:
     """``check_draws`` for a model: every factor's entries exist (its target a
     ``MODEL_TARGETS`` field, its bodies the model's), and each factor alone at either end of
-    its range gives a plant ``validate_model`` accepts (the same argument as ``check_draws``).
+    its range gives a plant ``validate_model`` accepts (the same argument as ``check_draws``;
+    a start-state factor's coordinates exist, and any finite offset is a start).
     """
-    _model_entries(spec, base.structure)
+    entries = _model_entries(spec, base.structure)
     neutral = np.array([1.0 if f.mode == "relative" else 0.0 for f in spec.factors])
     for j, f in enumerate(spec.factors):
+        if f.target in STATE_TARGETS:
+            continue
         try:
             ends = f.ppf(np.array([0.0, 1.0]))
         except ValueError as exc:
@@ -671,7 +738,8 @@ def check_model_draws(spec: UncertaintySpec, base: Model) -> None:
         draws = np.tile(neutral, (2, 1))
         draws[:, j] = ends
         try:
-            validate_model(base.structure, ModelParams(**_host_model_plants(spec, draws, base)))
+            validate_model(base.structure,
+                           ModelParams(**_host_model_plants(spec, draws, base, entries)))
         except ValueError as exc:
             raise ValueError(f"factors[{j}] ({f.name!r}): its draws reach [{ends[0]:.6g}, "
                              f"{ends[1]:.6g}] ({f.mode}), which gives an invalid plant: {exc}; "
@@ -680,7 +748,7 @@ def check_model_draws(spec: UncertaintySpec, base: Model) -> None:
 
 class ModelEnsemble(NamedTuple):
     """Sampled members of a model: ``plant`` a ``Model`` whose parameters have a leading
-    member axis; every member starts at rest at ``zeta0``."""
+    member axis; ``state0`` the members' starts (``zeta0`` plus the start-state offsets)."""
 
     plant: Model
     state0: State
@@ -692,20 +760,26 @@ def sample_model_ensemble(spec: UncertaintySpec, indices, base: Model, dtype=jnp
                           zeta0=None) -> ModelEnsemble:
     """Sampled plants of ``base`` (a ``Model``, e.g. ``with_plant_current(model)``) for
     members ``indices``, drawn as ``sample_ensemble`` draws (the same unit points), validated
-    with ``validate_model`` in float64 and cast to ``dtype``; the state starts at rest at
-    ``zeta0`` (default zeros, (n_dof,))."""
+    with ``validate_model`` in float64 and cast to ``dtype``; member ``i`` starts at ``zeta0``
+    (default zeros, (n_dof,)) at rest plus its ``zeta0``/``xi0`` offsets on the named
+    coordinates."""
     dtype = _checked_dtype(dtype)
     indices = np.asarray(indices)
     unit = sample_unit(spec, indices)
-    host = _host_model_plants(spec, factor_values(spec, unit), base)
+    draws = factor_values(spec, unit)
+    entries = _model_entries(spec, base.structure)
+    host = _host_model_plants(spec, draws, base, entries)
     n, n_dof = indices.size, base.structure.n_dof
     if n:
         validate_model(base.structure, ModelParams(**host))
     zeta0 = np.zeros(n_dof) if zeta0 is None else np.asarray(zeta0, np.float64)
+    states = {"zeta0": np.broadcast_to(zeta0, (n, n_dof)).copy(), "xi0": np.zeros((n, n_dof))}
+    for j, f in enumerate(spec.factors):
+        if f.target in STATE_TARGETS:
+            states[f.target] = _apply_at(states[f.target], f.mode, entries[j], draws[:, j])
     plant = Model(base.structure, ModelParams(**{k: jnp.asarray(v, dtype)
                                                 for k, v in host.items()}))
-    state0 = State(jnp.asarray(np.broadcast_to(zeta0, (n, n_dof)), dtype),
-                   jnp.zeros((n, n_dof), dtype))
+    state0 = State(jnp.asarray(states["zeta0"], dtype), jnp.asarray(states["xi0"], dtype))
     return ModelEnsemble(plant=plant, state0=state0, unit=unit,
                          indices=indices.astype(np.int64))
 
@@ -714,12 +788,19 @@ def default_model_spec(model: Model, seed: int = 0, method: str = "sobol") -> Un
     """``default_spec`` carried over to ``model`` by the rule of the module docstring: a
     vehicle factor (``index`` (0,)) on the base body of a floating base (dropped for a fixed
     base), a link factor on every other body, a factor over all entries on every body, by
-    name; the current's factors kept; the initial-state offsets dropped."""
+    name; the current's factors kept; the start offsets of x, y, z on a floating base and the
+    joints' offset law on every joint, by coordinate name."""
     structure = model.structure
     others = tuple(structure.bodies[1:])
-    factors = []
+    floating = structure.base == "floating"
+    factors, joint_law = [], None
     for f in default_spec().factors:
         if f.target in STATE_TARGETS:
+            (i,) = f.index
+            if i >= 6:  # q1..q3: one law (default_spec), carried to every joint below
+                joint_law = joint_law or f
+            elif floating:
+                factors.append(replace(f, index=None, coordinates=(BASE_COORDINATES[i],)))
             continue
         if f.target in MODEL_BODY_TARGETS and f.index is not None:
             if f.index == (0,):
@@ -730,6 +811,8 @@ def default_model_spec(model: Model, seed: int = 0, method: str = "sobol") -> Un
                 bodies = others
             f = replace(f, index=None, bodies=bodies)
         factors.append(f)
+    factors += [replace(joint_law, name=f"{j.name}_0", index=None, coordinates=(j.name,))
+                for j in structure.joints]
     return UncertaintySpec(factors=tuple(factors), seed=seed, method=method)
 
 
@@ -774,6 +857,7 @@ def default_spec(seed: int = 0, method: str = "sobol") -> UncertaintySpec:
 
 
 __all__ = [
+    "ANGLE_ALIASES",
     "DISTRIBUTIONS",
     "Ensemble",
     "Factor",
@@ -790,6 +874,7 @@ __all__ = [
     "default_model_spec",
     "default_spec",
     "factor_values",
+    "model_coordinate_names",
     "sample_ensemble",
     "sample_model_ensemble",
     "sample_unit",
