@@ -69,6 +69,9 @@ BASES = ("floating", "fixed")
 JOINT_KINDS = ("revolute", "prismatic")
 HYDRO_KINDS = ("none", "coefficients", "cylinder")
 _UNIT_TOL = 1e-9
+# Largest distance (m) of the tool point from the last body's origin: a bound on typing errors
+# (a point 100 m away is no tool), far above any manipulator's link.
+TOOL_REACH_MAX = 100.0
 
 
 def _vec3(name: str, value) -> tuple:
@@ -242,6 +245,9 @@ class ModelParams:
     Per joint (nj = ``structure.n_joints``), in the parent body's frame:
       joint_position: (nj, 3) m, origin of the joint (= child) frame.
       joint_rotation: (nj, 3, 3), its axes at q = 0 (columns: child axes in parent axes).
+    End-effector:
+      tool_position: (3,) m, the tool point in the frame of the last body ``bodies[-1]`` (for
+        a vehicle alone, n = 0: a point of the vehicle).
     Global:
       rho: () kg/m^3; gravity: () m/s^2 along inertial +z; current: (3,) m/s, inertial (2.33).
     """
@@ -261,6 +267,7 @@ class ModelParams:
     drag_width: jax.Array
     joint_position: jax.Array
     joint_rotation: jax.Array
+    tool_position: jax.Array
     rho: jax.Array
     gravity: jax.Array
     current: jax.Array
@@ -281,8 +288,8 @@ def field_shapes(structure: Structure) -> dict:
         "cob": (nb, 3), "added_mass": (nb, 6, 6), "linear_damping": (nb, 6),
         "quadratic_damping": (nb, 6), "cylinder_length": (nb,), "cylinder_radius": (nb,),
         "cylinder_centre": (nb, 3), "drag_coefficient": (nb,), "drag_width": (nb,),
-        "joint_position": (nj, 3), "joint_rotation": (nj, 3, 3), "rho": (), "gravity": (),
-        "current": (3,),
+        "joint_position": (nj, 3), "joint_rotation": (nj, 3, 3), "tool_position": (3,),
+        "rho": (), "gravity": (), "current": (3,),
     }
 
 
@@ -326,7 +333,8 @@ def validate_model(structure: Structure, params: ModelParams) -> ModelParams:
     cylinder entries >= 0, a "cylinder" body's length and radius > 0; ``added_mass``
     symmetric positive semidefinite; zeros in the fields a body's description does not use
     (and in every field of a fixed base); ``joint_rotation`` proper rotations; rho >= 0,
-    gravity >= 0.
+    gravity >= 0; ``tool_position`` finite, within ``TOOL_REACH_MAX`` m of the last body's
+    origin.
     """
     if not isinstance(structure, Structure):
         raise TypeError(f"structure: expected a Structure, got {type(structure).__name__}")
@@ -381,6 +389,10 @@ def validate_model(structure: Structure, params: ModelParams) -> ModelParams:
             raise ValueError(f"joint_rotation[{j}] (joint {joint.name}): must be a proper "
                              f"rotation (R^T R = I, det R = +1); max |R^T R - I| = "
                              f"{ortho:.3g}, det = {np.ravel(det)[:4]}")
+    reach = np.linalg.norm(arrays["tool_position"], axis=-1)
+    if np.any(reach > TOOL_REACH_MAX):
+        raise ValueError(f"tool_position: must lie within {TOOL_REACH_MAX:g} m of the origin of "
+                         f"the last body ({structure.bodies[-1]}), got |p| = {reach.max():.6g} m")
     for name in ("rho", "gravity"):
         if np.any(arrays[name] < 0):
             raise ValueError(f"{name}: must be >= 0, got {arrays[name].min():g}")
@@ -501,7 +513,8 @@ def seed_model_params(p: UVMSParams) -> ModelParams:
     Frames (``kinematics``, SPEC section 2): joint 1 sits at ``(r_b0, R_0^B)`` on the vehicle,
     joint 2 at ``([0, 0, L1], Ry(-pi/2))`` on link 1, joint 3 at ``([L2, 0, 0], I)`` on link 2
     (so ``R_2 = R_1 Ry(q2 - pi/2)``); link frames are joint frames, the links' centres (their
-    centres of mass, and the drag's point) at mid-length along ``LINK_AXIS``. The seed's
+    centres of mass, and the drag's point) at mid-length along ``LINK_AXIS``; the tool point is
+    the far end of link 3, ``L3 LINK_AXIS[2]`` (``kinematics.arm_chain``'s ``tip``). The seed's
     added masses (about each centre) are shifted to the joint origins (``shift_inertia``);
     the centre of buoyancy is ``com + buoyancy_offset``.
     """
@@ -533,6 +546,7 @@ def seed_model_params(p: UVMSParams) -> ModelParams:
                                   zero_l.at[0].set(l2)]),
         joint_rotation=jnp.stack([p.base_rotation, rot_y(jnp.asarray(-jnp.pi / 2, dtype)),
                                   jnp.eye(3, dtype=dtype)]),
+        tool_position=p.link_length[2] * jnp.asarray(LINK_AXIS[2], dtype),
         rho=p.rho,
         gravity=p.gravity,
         current=p.current,

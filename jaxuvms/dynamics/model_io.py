@@ -21,6 +21,8 @@ m, kg, s, rad, kg m^2, m^3, kg/m^3, m/s^2, m/s; frames as in ``jaxuvms.dynamics.
                    the child frame), ``origin = { xyz, rpy }`` or ``origin = { xyz, rotation }``
                    (the child frame in the parent's at q = 0; ``rpy`` is URDF's roll, pitch,
                    yaw, ``rotation`` a 3x3 matrix whose columns are the child axes).
+  ``[tool]``       optional: ``position`` (3,) m, the end-effector (tool) point in the frame
+                   of the last body (``bodies[-1]``); without it the last body's origin.
 
 Errors: every problem in a file raises one ``ModelFileError`` (a ``ValueError``) naming the
 file, the path of the bad entry (``bodies[2].inertia``, ``joints[1].axis``) and what is
@@ -61,7 +63,9 @@ from jaxuvms.dynamics.model import (
 
 MODELS_DIR = Path(__file__).with_name("models")
 
-_TOP = ("model", "water", "bodies", "joints")
+_TOP = ("model", "water", "bodies", "joints", "tool")
+_REQUIRED_TOP = ("model", "water", "bodies", "joints")
+_TOOL_KEYS = ("position",)
 _MODEL_KEYS = ("name", "base")
 _WATER_KEYS = ("rho", "gravity", "current")
 _BODY_KEYS = ("name", "mass", "com", "inertia", "volume", "cob", "hydrodynamics", "cylinder")
@@ -217,7 +221,7 @@ def from_dict(data: dict, source: str = "<model>", dtype=None) -> Model:
     """The validated ``Model`` of a parsed model file (the dict ``tomllib`` returns);
     ``source`` names it in errors. See the module docstring for the keys."""
     rd = EntryReader(source)
-    rd.table(data, "", _TOP, required=_TOP)
+    rd.table(data, "", _TOP, required=_REQUIRED_TOP)
     head = rd.table(data["model"], "model", _MODEL_KEYS, required=_MODEL_KEYS)
     name = rd.string(head["name"], "model.name")
     base = rd.string(head["base"], "model.base", ("floating", "fixed"))
@@ -258,6 +262,7 @@ def from_dict(data: dict, source: str = "<model>", dtype=None) -> Model:
     current = rd.vec3(water.get("current", [0.0, 0.0, 0.0]), "water.current")
     fields["joint_position"] = np.asarray(positions).reshape(len(joints), 3)
     fields["joint_rotation"] = np.asarray(rotations).reshape(len(joints), 3, 3)
+    fields["tool_position"] = read_tool(rd, data.get("tool", {}), "tool")
     structure = Structure(name=name, base=base, bodies=tuple(names), joints=tuple(joint_objs),
                           parents=tuple(parents), hydro=tuple(hydro),
                           cylinder_axis=tuple(cyl_axis))
@@ -292,6 +297,13 @@ def from_fields(structure: Structure, fields: dict, rho: float, gravity: float, 
                                       joint_label)
             rd.fail(path, reason)
     return Model(structure, params)
+
+
+def read_tool(rd: EntryReader, entry, path: str) -> np.ndarray:
+    """The ``position`` (3,) m of a ``[tool]`` table (``{}``: the last body's origin, zeros);
+    its range is ``validate_model``'s."""
+    tool = rd.table(entry, path, _TOOL_KEYS)
+    return rd.vec3(tool.get("position", [0.0, 0.0, 0.0]), f"{path}.position")
 
 
 class BodyHydro(NamedTuple):
@@ -433,6 +445,8 @@ def _file_path(message: str, hydro, explicit_added, body_label, joint_label) -> 
         field, _, reason = message.partition(": ")
         if field in ("rho", "gravity", "current"):
             return f"water.{field}", reason
+        if field == "tool_position":
+            return "tool.position", reason
         return "model", message
     field, index, kind, reason = match.group(1), int(match.group(2)), match.group(3), \
         match.group(4)
@@ -489,6 +503,7 @@ def to_dict(model: Model) -> dict:
             "name": joint.name, "type": joint.kind, "parent": structure.bodies[
                 structure.parents[j]], "child": structure.bodies[j + 1],
             "axis": list(joint.axis), "origin": origin})
+    out["tool"] = {"position": f(p["tool_position"])}
     return out
 
 
