@@ -31,7 +31,13 @@ order ``[v; w]`` (linear first, as Fossen) at each body-frame origin:
     body's inertia (never a force from a differenced acceleration).
 Joint axes that are coordinate axes (``Joint.coordinate_axis``), and cylinder axes that are,
 index a component instead of multiplying by the axis (structural zeros). Every number stays a
-traced leaf of ``ModelParams``. ``tests/dynamics/test_chain*.py`` pin this to Pinocchio (rigid
+traced leaf of ``ModelParams``.
+
+End-effector (the tool point ``ModelParams.tool_position``, fixed in the last body): its
+inertial position, the Jacobian ``J`` (3, n_dof) with ``x_e_dot = J xi`` (4.4) and
+``J_dot xi``; an optional inertial force ``f_ee`` on it enters (2.38) as ``J^T f_ee``
+(``forward_dynamics``, ``state_derivative``, ``step``), as the seed's ``dynamics``
+does. ``tests/dynamics/test_chain*.py`` pin this to Pinocchio (rigid
 part, random chains and trees), to ``jaxuvms.dynamics`` (the seed model, in water with a
 current) and to Fossen's equations (n = 0).
 """
@@ -342,18 +348,112 @@ def nominal_torque(model: Model, zeta, xi, y, a):
     return _rnea(model, zeta, xi, a, y)
 
 
-def _forward(model: Model, zeta, xi, tau):
-    mass = _crba(model, zeta)
-    bias = _rnea(model, zeta, xi, jnp.zeros_like(xi))
-    return cholesky_solve(mass, tau - bias) if model.structure.n_dof else tau
+def _body_poses(model: Model, zeta):
+    """Inertial ``(R_i, p_i)`` of every body frame: rotation (body axes to inertial) and
+    origin. The floating base at ``(zeta[:3], Rz Ry Rx)`` (2.2)-(2.3), a fixed base the
+    inertial frame; each child ``R_c = R_p R_j``, ``p_c = p_p + R_p r_j`` (``_placement``)."""
+    st = model.structure
+    dtype = zeta.dtype
+    if st.base == "floating":
+        poses = [(body_to_inertial_rotation(zeta[3:6]), zeta[:3])]
+    else:
+        poses = [(jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))]
+    nb0 = _n_base(st)
+    for j in range(st.n_joints):
+        rot, r = _placement(model, j, zeta[nb0 + j])
+        rot_p, pos_p = poses[st.parents[j]]
+        poses.append((rot_p @ rot, pos_p + rot_p @ r))
+    return poses
+
+
+def tip_path(structure: Structure) -> tuple:
+    """Indices of the joints between the base and the last body (the tool's), base first:
+    the joints that move the end-effector (static)."""
+    path, body = [], structure.n_bodies - 1
+    while body != 0:
+        path.append(body - 1)
+        body = structure.parents[body - 1]
+    return tuple(reversed(path))
+
+
+def _tool_point(model: Model, poses):
+    rot, pos = poses[-1]
+    return pos + rot @ model.params.tool_position
+
+
+def _tool_jacobian(model: Model, zeta):
+    """``(x_e, J)``: the tool point (3,) and ``J`` (3, n_dof), inertial frame. Columns: the
+    floating base ``R_0`` (u, v, w) and ``-S(x_e - p_0) R_0`` (p, q, r); a joint on the tip
+    path ``a_j x (x_e - o_j)`` (revolute) or ``a_j`` (prismatic) with ``a_j = R_(j+1) axis``,
+    ``o_j = p_(j+1)`` (its child's frame, inertial); zero for a joint off the path."""
+    st = model.structure
+    dtype = zeta.dtype
+    poses = _body_poses(model, zeta)
+    x = _tool_point(model, poses)
+    cols = []
+    if st.base == "floating":
+        rot0, pos0 = poses[0]
+        cols = [rot0, -skew(x - pos0) @ rot0]
+    on_path = set(tip_path(st))
+    for j, joint in enumerate(st.joints):
+        if j not in on_path:
+            cols.append(jnp.zeros((3, 1), dtype))
+            continue
+        rot, pos = poses[j + 1]
+        a = rot @ jnp.asarray(joint.axis, dtype)
+        col = jnp.cross(a, x - pos) if joint.kind == "revolute" else a
+        cols.append(col[:, None])
+    return x, (jnp.concatenate(cols, axis=1) if cols else jnp.zeros((3, 0), dtype))
 
 
 @jax.jit
-def forward_dynamics(model: Model, zeta, xi, tau):
-    """xi_dot (n_dof,) of (2.38): ``M^-1 (tau - h)`` (CRBA, RNEA, Cholesky). ``tau``: the base's
-    six body-frame forces/moments (floating base), then one force/torque per joint."""
+def end_effector_position(model: Model, zeta):
+    """Inertial position (3,) m of the tool point ``ModelParams.tool_position`` of the last
+    body (on the seed model: the tip of link 3, ``dynamics.end_effector_position``)."""
+    _check(model, zeta=zeta)
+    return _tool_point(model, _body_poses(model, zeta))
+
+
+@jax.jit
+def end_effector_jacobian(model: Model, zeta):
+    """``J`` (3, n_dof): ``x_e_dot = J(zeta) xi`` (4.4), the tool point's inertial velocity
+    (m/s) from ``xi`` (the base twist in body axes, joint rates)."""
+    _check(model, zeta=zeta)
+    return _tool_jacobian(model, zeta)[1]
+
+
+@jax.jit
+def end_effector_jacobian_dot_xi(model: Model, zeta, xi):
+    """``J_dot(zeta, zeta_dot) xi`` (3,) m/s^2, ``zeta_dot`` by (2.11): the tool point's
+    inertial acceleration at ``xi_dot = 0`` (forward-mode derivative of ``J`` along
+    ``zeta_dot``, exact)."""
+    _check(model, zeta=zeta, xi=xi)
+    _, jdot = jax.jvp(lambda z: _tool_jacobian(model, z)[1], (zeta,),
+                      (_rates(model, zeta, xi),))
+    return jdot @ xi
+
+
+def _forward(model: Model, zeta, xi, tau, f_ee=None):
+    mass = _crba(model, zeta)
+    bias = _rnea(model, zeta, xi, jnp.zeros_like(xi))
+    if f_ee is not None:
+        tau = tau + _tool_jacobian(model, zeta)[1].T @ f_ee  # J^T f_ee, (2.38)
+    return cholesky_solve(mass, tau - bias) if model.structure.n_dof else tau
+
+
+def _check_force(f_ee):
+    if f_ee is not None:
+        checks.vector("f_ee", f_ee, 3, checks.F_EE)
+
+
+@jax.jit
+def forward_dynamics(model: Model, zeta, xi, tau, f_ee=None):
+    """xi_dot (n_dof,) of (2.38): ``M^-1 (tau + J^T f_ee - h)`` (CRBA, RNEA, Cholesky).
+    ``tau``: the base's six body-frame forces/moments (floating base), then one force/torque
+    per joint; ``f_ee`` (optional, 3,) N: an inertial force on the tool point."""
     _check(model, zeta=zeta, xi=xi, tau=tau)
-    return _forward(model, zeta, xi, tau)
+    _check_force(f_ee)
+    return _forward(model, zeta, xi, tau, f_ee)
 
 
 @jax.jit
@@ -370,15 +470,18 @@ def _rates(model: Model, zeta, xi):
 
 
 @jax.jit
-def state_derivative(model: Model, state: State, tau) -> State:
-    """``(zeta_dot, xi_dot)`` of the plant state."""
+def state_derivative(model: Model, state: State, tau, f_ee=None) -> State:
+    """``(zeta_dot, xi_dot)`` of the plant state (``f_ee`` as in ``forward_dynamics``)."""
     _check(model, zeta=state.zeta, xi=state.xi, tau=tau)
+    _check_force(f_ee)
     return State(_rates(model, state.zeta, state.xi),
-                 _forward(model, state.zeta, state.xi, tau))
+                 _forward(model, state.zeta, state.xi, tau, f_ee))
 
 
-def step(model: Model, state: State, tau, dt=DEFAULT_DT, method: str = "rk4") -> State:
-    """Advance ``state`` by ``dt`` seconds with ``tau`` held constant (zero-order hold), as
+def step(model: Model, state: State, tau, dt=DEFAULT_DT, f_ee=None,
+         method: str = "rk4") -> State:
+    """Advance ``state`` by ``dt`` seconds with ``tau`` (and the inertial tool force ``f_ee``,
+    optional (3,) N) held constant (zero-order hold), as
     ``integrator.step`` does for the seed: ``"rk4"`` (classical Runge-Kutta, the four stages as
     a ``lax.scan``) or ``"semi_implicit_euler"`` (``xi`` first, then ``zeta`` with the new
     ``xi``). Jitted; one member (vmap for a batch). ``dt`` must be finite and > 0 when it is a
@@ -386,21 +489,22 @@ def step(model: Model, state: State, tau, dt=DEFAULT_DT, method: str = "rk4") ->
     if method not in METHODS:
         raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
     checks.step_size(dt)
-    return _step(model, state, tau, dt, method)
+    return _step(model, state, tau, dt, method, f_ee)
 
 
 @functools.partial(jax.jit, static_argnames=("method",))
-def _step(model: Model, state: State, tau, dt, method):
+def _step(model: Model, state: State, tau, dt, method, f_ee=None):
     _check(model, zeta=state.zeta, xi=state.xi, tau=tau)
+    _check_force(f_ee)
     n = model.structure.n_dof
     if method == "semi_implicit_euler":
-        xi = state.xi + dt * _forward(model, state.zeta, state.xi, tau)
+        xi = state.xi + dt * _forward(model, state.zeta, state.xi, tau, f_ee)
         return State(state.zeta + dt * _rates(model, state.zeta, xi), xi)
     y = jnp.concatenate([state.zeta, state.xi])
 
     def f(y_s):
         z, x = y_s[:n], y_s[n:]
-        return jnp.concatenate([_rates(model, z, x), _forward(model, z, x, tau)])
+        return jnp.concatenate([_rates(model, z, x), _forward(model, z, x, tau, f_ee)])
 
     new = rk4(f, y, dt, y.dtype)
     return State(new[:n], new[n:])

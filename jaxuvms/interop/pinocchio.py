@@ -17,7 +17,8 @@ a free-flyer (floating base: its joint frame is body 0's frame) or the universe 
 then one joint per ``Joint`` on its parent body's joint, placed at
 ``(joint_rotation, joint_position)``, revolute or prismatic about/along its axis (Pinocchio's
 ``RX``/``RY``/``RZ``/``PX``/... for coordinate axes, the unaligned joints otherwise), each
-body's inertia at its ``com``. Hydrodynamics are ignored. Configuration: floating
+body's inertia at its ``com``, and an operational frame ``"tool"`` at ``tool_position`` on the
+last body (``chain.end_effector_position``). Hydrodynamics are ignored. Configuration: floating
 ``pinocchio_configuration(zeta)``, fixed ``zeta`` itself; velocities are ``xi``.
 """
 
@@ -129,4 +130,7 @@ def _generic_model(pin, structure, params):
         body_joint[j + 1] = jid
         model.appendBodyToJoint(jid, pin.Inertia(mass[j + 1], com[j + 1], inertia[j + 1]),
                                 pin.SE3.Identity())
+    tip = body_joint[-1]
+    model.addFrame(pin.Frame("tool", tip, tip, pin.SE3(np.eye(3), f("tool_position")),
+                             pin.FrameType.OP_FRAME))
     return model

@@ -36,9 +36,10 @@ def random_inertia(rng, mass, scale):
     return rot @ np.diag(diag) @ rot.T
 
 
-def random_model(rng, n, base="floating", water=False, tree=False, prismatic=True):
+def random_model(rng, n, base="floating", water=False, tree=False, prismatic=True, tool=None):
     """A random validated ``Model`` (float64). Without ``water``: no added mass, damping,
-    drag, buoyancy or current (rho = 0), the rigid model a rigid-body engine sees."""
+    drag, buoyancy or current (rho = 0), the rigid model a rigid-body engine sees. ``tool``:
+    its ``tool_position`` (3,) m in the last body (default the last body's origin)."""
     nb = n + 1
     kinds = ["prismatic" if prismatic and rng.uniform() < 0.25 else "revolute"
              for _ in range(n)]
@@ -93,7 +94,8 @@ def random_model(rng, n, base="floating", water=False, tree=False, prismatic=Tru
         structure, dtype=np.float64, **f,
         joint_position=rng.uniform(-0.5, 0.5, (n, 3)),
         joint_rotation=np.array([random_rotation(rng) for _ in range(n)]).reshape(n, 3, 3),
-        rho=rho, gravity=9.81, current=rng.uniform(-0.3, 0.3, 3) if water else np.zeros(3))
+        rho=rho, gravity=9.81, current=rng.uniform(-0.3, 0.3, 3) if water else np.zeros(3),
+        tool_position=np.zeros(3) if tool is None else tool)
     return Model(structure, params)
 
 
