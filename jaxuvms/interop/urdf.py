@@ -18,8 +18,10 @@
     ``[[bodies]]`` use the model format's keys (``name`` = the link, ``volume``, ``cob``,
     ``hydrodynamics`` or ``cylinder``; ``docs/model_format.md``) and replace the plugin's
     entries of that link; an optional ``[model]`` (``name``, ``base``) and ``[water]``
-    (``rho``, ``gravity``, ``current``). Defaults: rho = the plugin's ``fluid_density``, else 0
-    (no water); gravity 9.81 m/s^2; no current.
+    (``rho``, ``gravity``, ``current``) and ``[tool]`` (``position``, m, in the frame of the
+    last body, i.e. of the link that Pinocchio's last joint carries; URDF has no tool point).
+    Defaults: rho = the plugin's ``fluid_density``, else 0 (no water); gravity 9.81 m/s^2; no
+    current; the tool point at the last body's origin.
 A merged link's hydrodynamics are moved into its body's frame: cob by its placement, the
 added mass by ``model.shift_inertia`` after the rotation, a cylinder's axis and centre;
 damping only where the placement is a pure signed axis permutation (any other placement would
@@ -51,13 +53,14 @@ from jaxuvms.dynamics.model_io import (
     ModelFileError,
     from_fields,
     read_body_hydrodynamics,
+    read_tool,
     set_body_hydrodynamics,
 )
 
 GRAVITY_DEFAULT = 9.81  # m/s^2; a URDF does not state gravity
 UUV_PLUGIN = "uuv_underwater_object"  # in libuuv_underwater_object_ros_plugin.so
 _FLIP = np.diag([1.0, -1.0, -1.0])  # Rx(pi): z up <-> z down
-_SIDECAR_TOP = ("model", "water", "bodies")
+_SIDECAR_TOP = ("model", "water", "bodies", "tool")
 _SIDECAR_BODY = ("name", "volume", "cob", "hydrodynamics", "cylinder")
 _UUV_LINK_TAGS = {"volume", "neutrally_buoyant", "center_of_buoyancy", "hydrodynamic_model",
                   "box", "cylinder", "sphere"}  # the last three: the plugin's surface geometry
@@ -87,7 +90,7 @@ def load_urdf(path, sidecar=None, *, base=None, z_up: bool = True, dtype=None) -
     if not path.is_file():
         raise FileNotFoundError(f"no URDF file {str(path)!r}")
     source = str(path)
-    head, water, side_bodies = _read_sidecar(sidecar)
+    head, water, side_bodies, tool = _read_sidecar(sidecar)
     base = base if base is not None else head.get("base", "fixed")
     if base not in ("floating", "fixed"):
         raise ValueError(f"base: must be 'floating' or 'fixed', got {base!r}")
@@ -148,6 +151,8 @@ def load_urdf(path, sidecar=None, *, base=None, z_up: bool = True, dtype=None) -
         positions.append(pos)
     fields["joint_position"] = np.asarray(positions).reshape(len(joints), 3)
     fields["joint_rotation"] = np.asarray(rotations).reshape(len(joints), 3, 3)
+    # the tool is in the last link's URDF frame; only the root's frame is turned
+    fields["tool_position"] = _FLIP @ tool if z_up and not joints else tool
     structure = Structure(
         name=head.get("name", pm.name), base=base, bodies=tuple(b[0][0] for b in links),
         joints=tuple(joints), parents=tuple(parents), hydro=tuple(hydro),
@@ -164,9 +169,10 @@ _NONE = BodyHydro("none", 0.0, np.zeros(3), np.zeros((6, 6)), np.zeros(6), np.ze
 
 
 def _read_sidecar(sidecar):
-    """``([model] dict, [water] dict, {link: (BodyHydro, 'bodies[k]')})`` of a sidecar file."""
+    """``([model] dict, [water] dict, {link: (BodyHydro, 'bodies[k]')}, tool position (3,))``
+    of a sidecar file."""
     if sidecar is None:
-        return {}, {}, {}
+        return {}, {}, {}, np.zeros(3)
     source = str(sidecar)
     try:
         data = tomllib.loads(Path(sidecar).read_text(encoding="utf-8"))
@@ -198,7 +204,7 @@ def _read_sidecar(sidecar):
         if name in bodies:
             rd.fail(f"{where}.name", f"link {name!r} is given twice")
         bodies[name] = (read_body_hydrodynamics(entry, where, source), where)
-    return head, water, bodies
+    return head, water, bodies, read_tool(rd, data.get("tool", {}), "tool")
 
 
 def _inertial_mass(link) -> float:

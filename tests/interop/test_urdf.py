@@ -216,3 +216,27 @@ def test_missing_pinocchio_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "pinocchio", None)
     with pytest.raises(ImportError, match=r"pip install jaxuvms\[urdf\]"):
         load_urdf(ALPHA)
+
+
+def test_sidecar_tool_point_is_the_last_links_point(tmp_path):
+    """Without a sidecar the tool is the last body's origin; a sidecar's ``[tool] position``
+    is a point of the last link (Alpha 5: push_rod on the prismatic axis_a): the tool's
+    inertial position equals Pinocchio's placement of that point on the same URDF."""
+    assert np.array_equal(load_urdf(ALPHA).params.tool_position, np.zeros(3))
+    side = _write(tmp_path, "t.toml", "[tool]\nposition = [0.0, 0.0, 0.1]\n")
+    model = load_urdf(ALPHA, side, z_up=False)
+    assert model.structure.bodies[-1] == "push_rod"
+    np.testing.assert_array_equal(model.params.tool_position, [0.0, 0.0, 0.1])
+    pm = pin.buildModelFromUrdf(str(ALPHA))
+    data = pm.createData()
+    q = np.array([0.3, -0.4, 0.5, 0.2, 0.01])
+    pin.forwardKinematics(pm, data, q)
+    expected = data.oMi[pm.njoints - 1].act(np.array([0.0, 0.0, 0.1]))
+    np.testing.assert_allclose(chain.end_effector_position(model, jnp.asarray(q)), expected,
+                               atol=1e-12)
+    bad = _write(tmp_path, "b.toml", "[tool]\nposition = [0.0, 1e3, 0.0]\n")
+    with pytest.raises(io.ModelFileError, match=r"tool\.position: must lie within 100 m"):
+        load_urdf(ALPHA, bad)
+    bad = _write(tmp_path, "c.toml", "[tool]\nposition = [0.0, 0.1]\n")
+    with pytest.raises(io.ModelFileError, match=r"tool\.position: expected 3 real numbers"):
+        load_urdf(ALPHA, bad)
