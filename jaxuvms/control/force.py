@@ -27,6 +27,11 @@ accelerates the end-effector into the plane. With the text's ``+n`` the loop has
 feedback. On a rigid-body model with exact compensation, the normal force error obeys
 ``f~''' + k K_fv f~'' + k K_fp f~' + k K_fi f~ = 0``, i.e. ``s^3 + 50 s^2 + 100 s + 50`` with the
 printed gains and k = 1e4 N/m.
+
+Any model: the nominal and the plant may be the seed's ``UVMSParams`` or a
+``dynamics.model.Model`` (``task_space.task_space_terms``: the tool point of its last body);
+``closed_loop(..., contact=dynamics.contact.end_effector_contact_force)`` then presses the
+model's tool point on the plane. ``params_for`` states the defaults' rule.
 """
 
 from __future__ import annotations
@@ -37,8 +42,10 @@ import jax.numpy as jnp
 
 from jaxuvms.control import task_space
 from jaxuvms.control.interface import Controller
+from jaxuvms.control.model_terms import is_model
 from jaxuvms.control.rbf import rbf_features, rbf_output
 from jaxuvms.control.references import FORCE_TASK_FORCE
+from jaxuvms.dynamics import seed_uvms
 from jaxuvms.dynamics.contact import FORCE_TASK_NORMAL, FORCE_TASK_STIFFNESS
 
 
@@ -68,6 +75,27 @@ def default_params(dtype=None) -> ForceParams:
     return ForceParams(motion=task_space.default_params(dtype), k_fp=f(0.01), k_fv=f(0.005),
                        k_fi=f(0.005), f_d=f([0.0, 0.0, FORCE_TASK_FORCE]), normal=f(FORCE_TASK_NORMAL),
                        stiffness=f(FORCE_TASK_STIFFNESS))
+
+
+def params_for(model, dtype=None) -> ForceParams:
+    """Defaults of FC for any ``model`` (the seed's ``UVMSParams``: ``default_params``).
+
+    Rule: the motion loop takes ``task_space.params_for`` (rates, kept; a model without an arm
+    is refused). The force gains ``K_fp``, ``K_fv``, ``K_fi`` are kept: they command an
+    acceleration (m/s^2 per N) that ``Lambda`` turns into force, so the normal force error
+    obeys ``f~^(3) + k K_fv f~^(2) + k K_fp f~^(1) + k K_fi f~ = 0`` whatever the model's
+    inertia (only the plane's stiffness k enters); the plane's normal and the stiffness
+    estimate ``k_hat`` are the environment's, kept. The desired force ``f_d`` scales with the
+    model's total mass (``sum(mass)``, kg) over the seed's 225 kg: the seed's 200 N is 0.091 of
+    its weight, and a 15 kg vehicle pressing 200 N would push with more than its own weight;
+    the same fraction presses every model alike.
+    """
+    if not is_model(model):
+        return default_params(dtype)
+    dtype = dtype or model.params.mass.dtype
+    seed = default_params(dtype)
+    ratio = jnp.sum(model.params.mass) / jnp.sum(seed_uvms(dtype).mass)
+    return seed.replace(motion=task_space.params_for(model, dtype), f_d=seed.f_d * ratio)
 
 
 def init(params: ForceParams) -> ForceState:
@@ -123,4 +151,4 @@ def update(params: ForceParams, state: ForceState, nominal, zeta, xi, reference,
                       in_contact=contact), tau
 
 
-FC = Controller("FC", default_params, init, update)
+FC = Controller("FC", default_params, init, update, params_for)

@@ -14,6 +14,12 @@ C of a ``Model`` is the seed's definition, body by body (``dynamics.chain.nomina
 one RNEA pass with the second velocity ``y``; at ``y = xi`` it is ``chain.inverse_dynamics``).
 Tested against the seed's ``nominal_torque`` on ``seed_model()`` and against
 ``chain.inverse_dynamics`` (``tests/control/test_any_model.py``).
+
+The task-space and force laws of Chapter 4 need the end-effector: its position ``x_e``, the
+Jacobian ``J`` of (4.4) and ``J_dot xi``, and ``M``, ``H`` of (4.1): the seed's
+``dynamics.kinematics`` for ``UVMSParams`` (the far end of link 3), ``dynamics.chain`` (the tool
+point ``ModelParams.tool_position`` of the last body) for a ``Model``; ``check_reaches``
+refuses a model whose tool cannot move in three directions.
 """
 
 from __future__ import annotations
@@ -23,7 +29,11 @@ import jax.numpy as jnp
 
 from jaxuvms.control import interface as seed_terms
 from jaxuvms.dynamics import chain, recursive, seed_uvms
+from jaxuvms.dynamics import end_effector_jacobian as seed_jacobian
+from jaxuvms.dynamics import end_effector_jacobian_dot_xi as seed_jacobian_dot_xi
+from jaxuvms.dynamics import end_effector_position as seed_position
 from jaxuvms.dynamics import mass_matrix as seed_mass_matrix
+from jaxuvms.dynamics import mass_matrix_and_bias as seed_mass_matrix_and_bias
 from jaxuvms.dynamics import nominal as fast
 from jaxuvms.dynamics.kinematics import coordinate_rates
 from jaxuvms.dynamics.model import Model, field_shapes
@@ -141,3 +151,50 @@ def inertia_ratio(model, zeta0, seed_zeta0) -> jax.Array:
     dtype = jnp.asarray(zeta0).dtype
     seed = effective_inertia(seed_uvms(dtype), jnp.asarray(seed_zeta0, dtype))
     return effective_inertia(model, jnp.asarray(zeta0, dtype)) / seed_per_coordinate(model, seed)
+
+
+def check_reaches(name: str, model) -> None:
+    """Refuse (``ValueError`` naming ``name`` and the model) a ``Model`` on which the
+    task-space laws cannot act: one without joints (n = 0: no arm, no end-effector to control
+    apart from the vehicle), or a fixed base whose tool is moved by fewer than three joints
+    (``J`` (3, n) could not have rank 3, so ``Lambda`` of (4.6) would not exist). The seed's
+    ``UVMSParams`` always passes."""
+    if not is_model(model):
+        return
+    st = model.structure
+    moving = len(chain.tip_path(st))
+    if st.n_joints == 0:
+        raise ValueError(f"{name}: model {st.name!r} has no joints (n = 0, no arm): the "
+                         f"task-space and force controllers move an end-effector on an arm")
+    if st.base == "fixed" and moving < 3:
+        raise ValueError(f"{name}: model {st.name!r} has a fixed base and {moving} joint(s) "
+                         f"between it and the tool (body {st.bodies[-1]!r}); the task-space "
+                         f"controllers need at least 3 to move the tool in 3 directions")
+
+
+def end_effector_position(nominal, zeta):
+    """Inertial end-effector position (3,) m: the seed's tip of link 3 (``UVMSParams``), the
+    tool point of the last body (``Model``)."""
+    return chain.end_effector_position(nominal, zeta) if is_model(nominal) \
+        else seed_position(nominal, zeta)
+
+
+def end_effector_jacobian(nominal, zeta):
+    """``J`` (3, n_dof) of (4.4): ``x_e_dot = J xi``, inertial frame."""
+    return chain.end_effector_jacobian(nominal, zeta) if is_model(nominal) \
+        else seed_jacobian(nominal, zeta)
+
+
+def end_effector_jacobian_dot_xi(nominal, zeta, xi):
+    """``J_dot xi`` (3,) m/s^2: the end-effector acceleration at ``xi_dot = 0``."""
+    return chain.end_effector_jacobian_dot_xi(nominal, zeta, xi) if is_model(nominal) \
+        else seed_jacobian_dot_xi(nominal, zeta, xi)
+
+
+def mass_matrix_and_bias(nominal, zeta, xi):
+    """``(M, H)`` of (4.1), ``H = C xi + D + G (+ H_c)``: the seed's one-pass
+    ``dynamics.mass_matrix_and_bias``, or ``chain.mass_matrix`` (CRBA) and
+    ``chain.bias_forces`` (RNEA) of a ``Model``."""
+    if not is_model(nominal):
+        return seed_mass_matrix_and_bias(nominal, zeta, xi)
+    return chain.mass_matrix(nominal, zeta), chain.bias_forces(nominal, zeta, xi)

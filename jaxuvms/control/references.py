@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control.model_terms import n_base, n_dof
+from jaxuvms.control.model_terms import end_effector_position, n_base, n_dof
 
 N_DOF = 9
 JOINT_TASK_FREQUENCY = math.pi / 10.0  # rad/s, (3.85)
@@ -175,6 +175,42 @@ def force_task_approach(k, dt) -> Reference:
     start = jnp.asarray(FORCE_TASK_START, t.dtype)
     end = start.at[2].set(FORCE_TASK_PLANE_Z - FORCE_TASK_APPROACH_DEPTH)
     return quintic(t, FORCE_TASK_APPROACH, start, end)
+
+
+@dataclasses.dataclass(frozen=True)
+class EndEffectorPath:
+    """An end-effector reference (3,) for any model: ``reference(k, dt)`` (hashable, a static
+    argument), the rest-to-rest quintics of ``quintic_segments`` through ``waypoints`` (inertial,
+    m), ``segment`` seconds each, holding the last one (the triangle task's shape)."""
+
+    waypoints: tuple  # ((x, y, z), ...) m, inertial frame, at least two
+    segment: float  # s per segment
+
+    def __call__(self, k, dt) -> Reference:
+        waypoints = jnp.asarray(self.waypoints, step_time(k, dt).dtype)
+        return quintic_segments(k, dt, waypoints, self.segment)
+
+
+def end_effector_path(model, zeta0, offsets, segment: float) -> EndEffectorPath:
+    """``EndEffectorPath`` from the end-effector of ``model`` (a ``Model`` or the seed's
+    ``UVMSParams``) at the concrete start ``zeta0`` (n_dof,) through ``start + offsets[i]``
+    (each (3,), m, inertial), ``segment`` seconds per leg: it starts on the end-effector.
+    ``ValueError`` names a wrong size, a non-finite offset or a non-positive segment."""
+    n = n_dof(model)
+    zeta0 = np.asarray(zeta0, dtype=np.float64)
+    if zeta0.shape != (n,) or not np.all(np.isfinite(zeta0)):
+        raise ValueError(f"zeta0: expected {n} finite numbers (the model's n_dof), got shape "
+                         f"{zeta0.shape}")
+    offsets = np.asarray(offsets, dtype=np.float64)
+    if offsets.ndim != 2 or offsets.shape[1] != 3 or offsets.shape[0] < 1 \
+            or not np.all(np.isfinite(offsets)):
+        raise ValueError(f"offsets: expected (k >= 1, 3) finite numbers (m), got shape "
+                         f"{offsets.shape}")
+    if not (math.isfinite(segment) and segment > 0):
+        raise ValueError(f"segment: must be finite and > 0 (s), got {segment}")
+    start = np.asarray(end_effector_position(model, jnp.asarray(zeta0)), dtype=np.float64)
+    points = [start] + [start + o for o in offsets]
+    return EndEffectorPath(tuple(tuple(float(v) for v in p) for p in points), float(segment))
 
 
 def task_initial_zeta(q, dtype=None):

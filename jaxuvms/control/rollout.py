@@ -30,11 +30,13 @@ Task space and contact (Chapter 4), both optional and static:
      ``zeta``; task space: the true end-effector position, 3 entries). Metrics and the sampled
      ``zeta_d`` then have the size of ``y``, and ``ClosedLoop.y`` holds the samples of ``y``.
   ``contact(contact_params, plant, zeta, xi) -> f_ee`` (3,): an inertial force on the
-     end-effector (e.g. ``dynamics.contact.end_effector_contact_force``; a ``UVMSParams``
-     plant only), evaluated at the start of each step and held over it, like ``tau``; it acts on the plant through
-     ``step(..., f_ee=...)``. Its value is the force sensor's measurement: a controller whose
-     ``update`` takes a keyword ``f_contact`` receives it (others, e.g. BS/NN/DL, feel it only
-     as a disturbance), and ``ClosedLoop.f_contact`` holds its samples.
+     end-effector (e.g. ``dynamics.contact.end_effector_contact_force``: the seed's tip, or a
+     ``Model``'s tool point), evaluated at the start of each step and held over it, like
+     ``tau``; it acts on the plant through ``step(..., f_ee=...)`` (``dynamics.step`` or
+     ``dynamics.chain.step``: ``J^T f_ee`` in (2.38)). Its value is the force sensor's
+     measurement: a controller whose ``update`` takes a keyword ``f_contact`` receives it
+     (others, e.g. BS/NN/DL, feel it only as a disturbance), and ``ClosedLoop.f_contact``
+     holds its samples.
   ``error(k, dt, ref, y, f_ee) -> e``: what the metrics accumulate (default ``ref.pos - y``),
      e.g. the force task's tangential position and normal force errors
      (``jaxuvms.scenarios.force_task_error``); ``f_ee`` is ``None`` without ``contact``. The
@@ -147,7 +149,7 @@ def closed_loop(controller: Controller, ctrl_params, nominal, plant,
                         contact_params=contact_params, error=error)
 
 
-def _check_models(nominal, plant, contact) -> None:
+def _check_models(nominal, plant) -> None:
     """The checks of ``closed_loop``'s two models (at trace time, ``ValueError`` naming them)."""
     for name, model in (("nominal", nominal), ("plant", plant)):
         if is_model(model):
@@ -157,9 +159,6 @@ def _check_models(nominal, plant, contact) -> None:
     if n_dof(nominal) != n_dof(plant):
         raise ValueError(f"nominal: expected a model of the plant's n_dof {n_dof(plant)} "
                          f"({coordinate_meaning(plant)}), got n_dof {n_dof(nominal)}")
-    if contact is not None and is_model(plant):
-        raise ValueError("contact: needs a UVMSParams plant (dynamics.chain.step has no "
-                         "end-effector force), got a Model")
 
 
 @functools.partial(
@@ -172,7 +171,7 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
                  error) -> ClosedLoop:
     """``closed_loop``, jitted; its argument checks run when it is traced."""
     checks.sampling(n_steps, decimation)
-    _check_models(nominal, plant, contact)
+    _check_models(nominal, plant)
     n = n_dof(plant)
     meaning = coordinate_meaning(plant)
     checks.vector("state0.zeta", state0.zeta, n, checks.ZETA if n == 9 else meaning)
@@ -185,7 +184,7 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
 
     if is_model(plant):
         def advance(state, tau, f_ee):
-            return chain.step(plant, state, tau, dt, method=method)
+            return chain.step(plant, state, tau, dt, f_ee=f_ee, method=method)
 
         def is_valid(state):
             return chain.state_is_valid(plant, state, max_abs, dt)

@@ -39,13 +39,15 @@ import jax.scipy.linalg as jsl
 
 from jaxuvms.control.interface import Controller
 from jaxuvms.control.lyapunov import pid_lyapunov_blocks
-from jaxuvms.control.rbf import rbf_features, rbf_output
-from jaxuvms.dynamics import (
+from jaxuvms.control.model_terms import (
+    check_reaches,
     end_effector_jacobian,
     end_effector_jacobian_dot_xi,
     end_effector_position,
+    is_model,
     mass_matrix_and_bias,
 )
+from jaxuvms.control.rbf import rbf_features, rbf_output
 
 MAPPINGS = ("adopted", "printed", "plain")
 
@@ -81,6 +83,19 @@ def default_params(dtype=None) -> TaskSpaceParams:
     )
 
 
+def params_for(model, dtype=None) -> TaskSpaceParams:
+    """Defaults of TS, TS_PRINTED and TS_JT for any ``model`` (the seed's ``UVMSParams``:
+    ``default_params``).
+
+    Rule: every gain is a rate of the task-space error dynamics (4.18) (``K_p`` 1/s^2, ``K_v``
+    1/s, ``K_i`` 1/s^3; ``k_xi`` 1/s, multiplying ``M xi``; ``Q``, ``gamma`` and the RBF of an
+    acceleration-like compensator): ``Lambda`` and ``M`` carry the model's inertia, so the
+    gains are kept, and the network's sizes (9 inputs, 3 outputs) are the task space's, not
+    the model's. A ``Model`` without an arm is refused (``model_terms.check_reaches``)."""
+    check_reaches("model", model)
+    return default_params(dtype or (model.params.mass.dtype if is_model(model) else None))
+
+
 def init(params: TaskSpaceParams) -> TaskSpaceState:
     """Zero integral; ``W = w0 * eye(5, 3)`` (Sec. 4.2.4)."""
     m = params.rbf_centres.shape[0]
@@ -89,16 +104,17 @@ def init(params: TaskSpaceParams) -> TaskSpaceState:
 
 
 class TaskSpaceTerms(NamedTuple):
-    """The nominal model's task-space quantities at ``(zeta, xi)``."""
+    """The nominal model's task-space quantities at ``(zeta, xi)`` (n = n_dof, 9 for the
+    seed)."""
 
-    xi: jax.Array  # (9,) the measured velocities
+    xi: jax.Array  # (n,) the measured velocities
     x: jax.Array  # (3,) end-effector position
     x_dot: jax.Array  # (3,) J xi
-    jac: jax.Array  # (3, 9) J
+    jac: jax.Array  # (3, n) J
     jdot_xi: jax.Array  # (3,) J_dot xi
-    mass: jax.Array  # (9, 9) M
-    bias: jax.Array  # (9,) H = C xi + D + G
-    minv_jt: jax.Array  # (9, 3) M^-1 J^T
+    mass: jax.Array  # (n, n) M
+    bias: jax.Array  # (n,) H = C xi + D + G
+    minv_jt: jax.Array  # (n, 3) M^-1 J^T
     lam: jax.Array  # (3, 3) Lambda
 
 
@@ -122,7 +138,9 @@ def null_space_projector_transpose(jac, lam, minv_jt):
 
 
 def task_space_terms(nominal, zeta, xi) -> TaskSpaceTerms:
-    """Evaluate ``TaskSpaceTerms`` on the controller's ``nominal`` model."""
+    """Evaluate ``TaskSpaceTerms`` on the controller's ``nominal`` model (``UVMSParams`` or a
+    ``Model``; one without an arm raises ``ValueError`` naming it, ``check_reaches``)."""
+    check_reaches("nominal", nominal)
     jac = end_effector_jacobian(nominal, zeta)
     mass, bias = mass_matrix_and_bias(nominal, zeta, xi)
     lam, minv_jt = operational_space_inertia(mass, jac)
@@ -132,7 +150,8 @@ def task_space_terms(nominal, zeta, xi) -> TaskSpaceTerms:
 
 
 def map_to_joint_space(mapping: str, k_xi, terms: TaskSpaceTerms, accel):
-    """``tau`` (9,) for the commanded task-space acceleration ``accel`` (3,) of (4.17)'s bracket.
+    """``tau`` (n_dof,) for the commanded task-space acceleration ``accel`` (3,) of (4.17)'s
+    bracket.
 
     ``mapping`` (static): ``"adopted"``, ``"printed"`` or ``"plain"``; see the module docstring.
     """
@@ -199,7 +218,9 @@ def end_effector_output(plant, zeta, xi):
     return end_effector_position(plant, zeta)
 
 
-TS = Controller("TS", default_params, init, functools.partial(update, mapping="adopted"))
+TS = Controller("TS", default_params, init, functools.partial(update, mapping="adopted"),
+                params_for)
 TS_PRINTED = Controller("TS_PRINTED", default_params, init,
-                        functools.partial(update, mapping="printed"))
-TS_JT = Controller("TS_JT", default_params, init, functools.partial(update, mapping="plain"))
+                        functools.partial(update, mapping="printed"), params_for)
+TS_JT = Controller("TS_JT", default_params, init, functools.partial(update, mapping="plain"),
+                   params_for)

@@ -27,7 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.dynamics import chain
 from jaxuvms.dynamics.kinematics import end_effector_position
+from jaxuvms.dynamics.model import Model
 
 FORCE_TASK_PLANE_HEIGHT = -0.8  # m, inertial z of the plane (Sec. 4.3.3)
 FORCE_TASK_NORMAL = (0.0, 0.0, 1.0)  # Sec. 4.3.3, pointing into free space (NED: down)
@@ -97,10 +99,14 @@ def contact_force(contact: PlaneContact, x):
 
 
 def end_effector_contact_force(contact: PlaneContact, params, zeta, xi=None):
-    """``f_ee(zeta)`` (3,) on the end-effector of the UVMS with parameters ``params``.
+    """``f_ee(zeta)`` (3,) on the end-effector of the UVMS ``params``: the seed's
+    ``UVMSParams`` (the tip of link 3) or a ``Model`` (its tool point,
+    ``chain.end_effector_position``).
 
     The signature ``(contact_params, plant, zeta, xi)`` is what ``closed_loop(contact=...)``
     calls; the frictionless elastic plane does not depend on ``xi``.
     """
     del xi
-    return contact_force(contact, end_effector_position(params, zeta))
+    tip = chain.end_effector_position(params, zeta) if isinstance(params, Model) \
+        else end_effector_position(params, zeta)
+    return contact_force(contact, tip)
