@@ -12,12 +12,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "jaxuvms"
-# (importer, imported): private names still used across these two modules, each with its reason
-ALLOWED_PRIVATE = {
-    # the fast nominal torque reuses the scalar RNEA's helpers; jaxuvms.dynamics is to give them
-    # public names (or one module) - the model's owner, not this check, decides which
-    ("jaxuvms.dynamics.nominal", "jaxuvms.dynamics.recursive"),
-}
 
 
 def _module_name(path: Path) -> str:
@@ -80,11 +74,9 @@ def test_the_import_contracts_are_kept():
 def test_no_module_uses_another_modules_private_names():
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
-        importer = _module_name(path)
-        uses = private_uses(path.read_text(), importer, path.name == "__init__.py")
-        for imported, name, line in uses:
-            if (importer, imported) not in ALLOWED_PRIVATE:
-                found.append(f"{path.relative_to(ROOT)}:{line}: {imported}.{name}")
+        uses = private_uses(path.read_text(), _module_name(path), path.name == "__init__.py")
+        found += [f"{path.relative_to(ROOT)}:{line}: {imported}.{name}"
+                  for imported, name, line in uses]
     assert not found, "\n".join(found)
 
 

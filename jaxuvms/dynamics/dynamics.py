@@ -16,57 +16,48 @@ with the added-mass terms (2.19)-(2.21) and mapping them with ``J_i^T`` (2.27):
 with ``nu_r,i = nu_i - nu_c,i`` the twist relative to the current. Rigid-body terms use the
 absolute twist, added-mass and damping terms the relative one (Fossen 2011, ch. 10: the exact
 relative-velocity form; (2.35) of the text). ``H_c`` is zero without current. Added mass sits
-inside each body's inertia, never as a force from a differenced acceleration.
+inside each body's inertia, never as a force from a differenced acceleration. The per-body
+terms (body Jacobians and twists, damping wrenches, ``J^T`` projection) and the torque
+``M a + C y + D + G + H_c`` in matrix-vector form are ``body_terms``'.
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import checks
+from jaxuvms.dynamics import checks, recursive
 from jaxuvms.dynamics import hydrodynamics as hydro
-from jaxuvms.dynamics import recursive
-from jaxuvms.dynamics.kinematics import (
-    body_jacobians,
-    body_rotations,
-    end_effector_jacobian,
+from jaxuvms.dynamics.body_terms import (
+    body_state,
+    damping_wrenches,
+    end_effector_force,
+    generalized,
+    rigid_inertia,
 )
+from jaxuvms.dynamics.kinematics import body_jacobians, body_rotations
 from jaxuvms.dynamics.params import UVMSParams
-from jaxuvms.dynamics.spatial import (
-    block_diag_inertia,
-    coriolis_from_inertia,
-    spatial_force_cross,
-)
+from jaxuvms.dynamics.spatial import coriolis_from_inertia, spatial_force_cross
 
-
-def _jacobians_and_rates(params: UVMSParams, q, dq):
-    """J_i(q) and J_i_dot = dJ_i/dq . dq, both (4, 6, 9), in one forward-mode pass."""
-    return jax.jvp(lambda qq: body_jacobians(params, qq), (q,), (dq,))
-
-
-def _rigid_inertia(params: UVMSParams):
-    return block_diag_inertia(params.mass, params.inertia)
-
-
-def _body_state(params: UVMSParams, zeta, xi):
-    jac, jac_dot = _jacobians_and_rates(params, zeta[6:9], xi[6:9])
-    rotations = body_rotations(params, zeta)
-    nu = jac @ xi
-    nu_c = hydro.current_twists(params, rotations)
-    return jac, jac_dot, rotations, nu, nu_c
-
-
-def _generalized(jac, wrenches):
-    """sum_i J_i^T w_i."""
-    return jnp.einsum("bki,bk->i", jac, wrenches)
+__all__ = [
+    "bias_forces",
+    "coriolis_matrix",
+    "current_forces",
+    "damping",
+    "end_effector_force",  # of body_terms, with the per-body terms these matrices are built on
+    "forward_dynamics",
+    "inverse_dynamics",
+    "kinetic_energy",
+    "mass_matrix",
+    "mass_matrix_and_bias",
+    "restoring",
+]
 
 
 def mass_matrix(params: UVMSParams, zeta):
     """M(zeta) (9, 9): rigid-body plus added inertia, symmetric positive definite."""
     checks.model(params, zeta)
     jac = body_jacobians(params, zeta[6:9])
-    m_body = _rigid_inertia(params) + params.added_mass
+    m_body = rigid_inertia(params) + params.added_mass
     return jnp.einsum("bki,bkl,blj->ij", jac, m_body, jac)
 
 
@@ -77,8 +68,8 @@ def coriolis_matrix(params: UVMSParams, zeta, xi):
     the added-mass part uses the velocity relative to the current.
     """
     checks.model(params, zeta, xi)
-    jac, jac_dot, _, nu, nu_c = _body_state(params, zeta, xi)
-    m_rb = _rigid_inertia(params)
+    jac, jac_dot, _, nu, nu_c = body_state(params, zeta, xi)
+    m_rb = rigid_inertia(params)
     m_body = m_rb + params.added_mass
     c_body = coriolis_from_inertia(m_rb, nu) + coriolis_from_inertia(params.added_mass, nu - nu_c)
     per_body = jnp.einsum("bkl,blj->bkj", m_body, jac_dot) + jnp.einsum(
@@ -90,7 +81,7 @@ def coriolis_matrix(params: UVMSParams, zeta, xi):
 def current_forces(params: UVMSParams, zeta, xi):
     """H_c (9,): the added-mass terms a constant current adds beyond ``C(zeta, xi) xi``."""
     checks.model(params, zeta, xi)
-    jac, _, _, nu, nu_c = _body_state(params, zeta, xi)
+    jac, _, _, nu, nu_c = body_state(params, zeta, xi)
     nu_r = nu - nu_c
     w_cross_vc = jnp.concatenate(
         [jnp.cross(nu[:, 3:], nu_c[:, :3]), jnp.zeros_like(nu_c[:, 3:])], axis=-1
@@ -98,28 +89,21 @@ def current_forces(params: UVMSParams, zeta, xi):
     wrench = jnp.einsum("bkl,bl->bk", params.added_mass, w_cross_vc) - jnp.einsum(
         "bkl,bl->bk", coriolis_from_inertia(params.added_mass, nu_r), nu_c
     )
-    return _generalized(jac, wrench)
-
-
-def _damping_wrenches(params: UVMSParams, nu_r):
-    vehicle = hydro.vehicle_damping(params, nu_r[0])
-    links = hydro.link_drag(params, nu_r[1:, :3])
-    links = jnp.concatenate([links, jnp.zeros_like(links)], axis=-1)
-    return jnp.concatenate([vehicle[None], links], axis=0)
+    return generalized(jac, wrench)
 
 
 def damping(params: UVMSParams, zeta, xi):
     """D(zeta, xi) (9,): vehicle damping (2.28) and link cross-flow drag (2.29)-(2.32)."""
     checks.model(params, zeta, xi)
-    jac, _, _, nu, nu_c = _body_state(params, zeta, xi)
-    return _generalized(jac, _damping_wrenches(params, nu - nu_c))
+    jac, _, _, nu, nu_c = body_state(params, zeta, xi)
+    return generalized(jac, damping_wrenches(params, nu - nu_c))
 
 
 def restoring(params: UVMSParams, zeta):
     """G(zeta) (9,): weight and buoyancy of all bodies in generalized coordinates, (2.37)."""
     checks.model(params, zeta)
     jac = body_jacobians(params, zeta[6:9])
-    return _generalized(jac, hydro.restoring_wrenches(params, body_rotations(params, zeta)))
+    return generalized(jac, hydro.restoring_wrenches(params, body_rotations(params, zeta)))
 
 
 def mass_matrix_and_bias(params: UVMSParams, zeta, xi):
@@ -129,8 +113,8 @@ def mass_matrix_and_bias(params: UVMSParams, zeta, xi):
     Newton-Euler with ``xi_dot = 0``) instead of through the C matrix.
     """
     checks.model(params, zeta, xi)
-    jac, jac_dot, rotations, nu, nu_c = _body_state(params, zeta, xi)
-    m_rb = _rigid_inertia(params)
+    jac, jac_dot, rotations, nu, nu_c = body_state(params, zeta, xi)
+    m_rb = rigid_inertia(params)
     m_a = params.added_mass
     m_body = m_rb + m_a
     nu_r = nu - nu_c
@@ -143,46 +127,16 @@ def mass_matrix_and_bias(params: UVMSParams, zeta, xi):
         + jnp.einsum("bkl,bl->bk", m_a, w_cross_vc)
         + spatial_force_cross(nu, jnp.einsum("bkl,bl->bk", m_rb, nu))
         + spatial_force_cross(nu_r, jnp.einsum("bkl,bl->bk", m_a, nu_r))
-        + _damping_wrenches(params, nu_r)
+        + damping_wrenches(params, nu_r)
         + hydro.restoring_wrenches(params, rotations)
     )
     mass = jnp.einsum("bki,bkl,blj->ij", jac, m_body, jac)
-    return mass, _generalized(jac, wrench)
-
-
-def generalized_torque(params: UVMSParams, zeta, xi, y, a):
-    """``M a + C(zeta, xi) y + D + G + H_c`` (9,) without forming M or C: per body
-    ``M_i (J_i a + J_i_dot y) + C_RB(nu_i) u_i + C_A(nu_r,i) (u_i - nu_c,i) + M_A,i (w_i x v_c,i,
-    0) + d_i + g_i`` with ``u_i = J_i y``, mapped by ``J_i^T`` (the definitions of the module
-    docstring, matrix-vector products only). ``y = xi`` gives ``inverse_dynamics``."""
-    jac, jac_dot, rotations, nu, nu_c = _body_state(params, zeta, xi)
-    m_rb = _rigid_inertia(params)
-    m_a = params.added_mass
-    u = jnp.einsum("bkj,j->bk", jac, y)
-    alpha = jnp.einsum("bkj,j->bk", jac, a) + jnp.einsum("bkj,j->bk", jac_dot, y)
-    w_cross_vc = jnp.concatenate(
-        [jnp.cross(nu[:, 3:], nu_c[:, :3]), jnp.zeros_like(nu_c[:, 3:])], axis=-1
-    )
-    wrench = (
-        jnp.einsum("bkl,bl->bk", m_rb + m_a, alpha)
-        + jnp.einsum("bkl,bl->bk", coriolis_from_inertia(m_rb, nu), u)
-        + jnp.einsum("bkl,bl->bk", coriolis_from_inertia(m_a, nu - nu_c), u - nu_c)
-        + jnp.einsum("bkl,bl->bk", m_a, w_cross_vc)
-        + _damping_wrenches(params, nu - nu_c)
-        + hydro.restoring_wrenches(params, rotations)
-    )
-    return _generalized(jac, wrench)
+    return mass, generalized(jac, wrench)
 
 
 def bias_forces(params: UVMSParams, zeta, xi):
     """``h(zeta, xi) = C xi + D + G + H_c`` (9,): everything but ``M xi_dot`` in (2.38)."""
     return mass_matrix_and_bias(params, zeta, xi)[1]
-
-
-def end_effector_force(params: UVMSParams, zeta, f_ee):
-    """Generalized force ``J_e^T f_ee`` of an inertial-frame force on the end-effector."""
-    checks.vector("f_ee", f_ee, 3, checks.F_EE)
-    return end_effector_jacobian(params, zeta).T @ f_ee
 
 
 def forward_dynamics(params: UVMSParams, zeta, xi, tau, f_ee=None):

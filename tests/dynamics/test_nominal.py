@@ -18,7 +18,8 @@ from jaxuvms.dynamics import (
     velocity_transform,
 )
 from jaxuvms.dynamics import nominal, recursive
-from jaxuvms.dynamics.dynamics import current_forces, generalized_torque
+from jaxuvms.dynamics.body_terms import generalized_torque
+from jaxuvms.dynamics.dynamics import current_forces
 from tests.conftest import random_state
 from tests.dynamics.test_recursive import _general_params
 
@@ -48,7 +49,7 @@ def test_nominal_torque_matches_jacobian_path(rng):
 
 
 def test_generalized_torque_matches_matrix_form(rng):
-    """``dynamics.generalized_torque`` (matrix-vector form, the derivative rules' path)."""
+    """``body_terms.generalized_torque`` (matrix-vector form, the derivative rules' path)."""
     p = _general_params(rng)
     for _ in range(4):
         zeta, xi, y, a = _case(rng)
