@@ -176,11 +176,12 @@ def test_seed_model_task_space_closed_loop_equals_the_seed(controller):
 
 @pytest.mark.slow
 def test_seed_model_force_closed_loop_equals_the_seed():
-    """FC on the force task with the plane 5 mm above the start (so contact comes within
-    0.5 s): seed_model() plant and nominal equal the seed's to 1e-9 in state, tau and force."""
+    """FC on the force task's approach with the plane 0.5 mm above the start (contact near
+    0.55 s, 0.8 s simulated): seed_model() plant and nominal equal the seed's to 1e-9 in
+    state, tau and force."""
     zeta0 = task_initial_zeta(FORCE_TASK_INITIAL_Q)
     x0 = np.asarray(dyn.end_effector_position(dyn.seed_uvms(), zeta0))
-    plane = plane_contact(point=x0 - np.array([0.0, 0.0, 0.005]))
+    plane = plane_contact(point=x0 - np.array([0.0, 0.0, 0.0005]))
     kw = dict(reference=force_task_approach, decimation=10,
               output=task_space.end_effector_output, contact=end_effector_contact_force,
               contact_params=plane)
@@ -189,6 +190,7 @@ def test_seed_model_force_closed_loop_equals_the_seed():
     ours = closed_loop(force.FC, p, seed_model(), seed_model(), state0, 800, **kw)
     seed = closed_loop(force.FC, p, dyn.seed_uvms(), dyn.seed_uvms(), state0, 800, **kw)
     assert float(ours.final_controller.in_contact) == 1.0
+    assert np.asarray(ours.f_contact)[-1, 2] > 1.0
     for name in ("zeta", "xi", "tau", "f_contact"):
         np.testing.assert_allclose(getattr(ours, name), getattr(seed, name),
                                    atol=1e-9 * max(1.0, np.abs(getattr(seed, name)).max()),
