@@ -1,5 +1,5 @@
-"""The ``--model NAME|FILE`` option that ``simulate`` and ``sweep`` share: the seed by default
-(its ``UVMSParams`` fast path, today's numbers), otherwise a built-in model or a model file
+"""The ``--model NAME|FILE`` option that ``simulate``, ``sweep`` and ``tune`` share: the seed by
+default (its ``UVMSParams`` fast path, today's numbers), otherwise a built-in model or a model file
 (``jaxuvms.dynamics.model_io``), read and checked before any work."""
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """``jaxuvms tune``: the options (each number checked by its ``TuneConfig`` field's range), the
 checks made before any work, the run (``jaxuvms.studies.tuning.study.run_tune``), its files
-(``jaxuvms.reports.tune.write_tune_run``) and the lines it prints."""
+(``jaxuvms.reports.tune.write_tune_run``) and the lines it prints. ``--model NAME|FILE``
+(``jaxuvms.cli.model``) tunes NN or DL on any model, the seed by default."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import argparse
 import jax
 
 from jaxuvms.argtypes import UsageError, writable_folder
+from jaxuvms.cli.model import add_model_argument, chosen_model
 from jaxuvms.reports.tune import write_tune_run
 from jaxuvms.studies import tuning
+from jaxuvms.studies.models import model_digest
 from jaxuvms.studies.tuning.config import (
     CONTROLLER_DEFAULTS,
     DEFAULT_RUN_TIMES,
@@ -27,6 +30,9 @@ def cmd_tune(args) -> int:
     states are checked before anything is sampled or compiled; a bad one is a ``UsageError``."""
     jax.config.update("jax_enable_x64", True)
     controllers = args.controller or list(DEFAULT_CONTROLLERS)
+    model = chosen_model(args.model, "float64")  # a bad --model: a usage error, before any work
+    named = {} if model is None else {"model": model.structure.name,
+                                      "model_sha256": model_digest(model)}
     try:
         configs = [TuneConfig(controller=c, members=args.members,
                               held_out_members=args.held_out_members, duration=args.duration,
@@ -35,16 +41,16 @@ def cmd_tune(args) -> int:
                               lbfgs_first_step=args.lbfgs_first_step, cvar=args.cvar,
                               effort_margin=args.effort_margin,
                               polish_iterations=args.polish_iterations,
-                              seed=args.seed).validate()
+                              seed=args.seed, **named).validate()
                    for c in controllers]
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out = writable_folder(args.out)
     try:
-        done = run_tune(configs, out, resume=args.resume)
+        done = run_tune(configs, out, resume=args.resume, model=model)
     except ValueError as exc:  # e.g. a state file of another configuration
         raise UsageError(str(exc)) from None
-    written = write_tune_run(done["results"], out)
+    written = write_tune_run(done["results"], out, model)
     for r in done["results"]:
         cma = r["comparison"]["cmaes"]
         ev, per = r["held_out"], r["held_out_ise_reduction_per_method"]
@@ -123,4 +129,5 @@ def add_tune_parser(subparsers) -> None:
     p.add_argument("--out", default="runs/tune", help="folder for gains.json, curves, report")
     p.add_argument("--resume", action="store_true",
                    help="continue from the state files in --out (same options required)")
+    add_model_argument(p)
     p.set_defaults(func=cmd_tune)

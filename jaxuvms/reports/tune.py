@@ -8,7 +8,11 @@
   input) for every method, and whether each gradient method reached CMA-ES's final loss with
   <= 1/4 of its rollout equivalents.
 - ``tune.json``: everything above as numbers (histories included).
-- ``gains.json``: the tuned gains (``jaxuvms.studies.gains``, format jaxuvms-gains/1).
+- ``gains.json``: the tuned gains (``jaxuvms.studies.gains``, format jaxuvms-gains/1), with
+  the model they were tuned on when it is not the seed.
+
+On a model (``result["model"]``) the report names it and its SHA-256, and the effort columns
+are the model's joint-space inputs (``result["inputs"]``).
 """
 
 from __future__ import annotations
@@ -19,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from jaxuvms.control.interface import flat_fields
-from jaxuvms.studies.constants import COORDINATES
 from jaxuvms.studies.gains import save_gains
 from jaxuvms.studies.tuning.accounting import method_curve
 from jaxuvms.studies.tuning.config import EFFORT_RTOL
@@ -94,6 +97,10 @@ def _markdown(results) -> str:
         lines += [
             f"## {r['controller']} ({r['task_title']})",
             "",
+            *([] if r["model"] is None else [
+                f"Model `{r['model']['name']}` (SHA-256 `{r['model']['sha256']}`), "
+                "controllers' defaults `params_for(model)`, ensembles of "
+                "`default_model_spec(model)`.", ""]),
             f"Task `{r['task']}`; total ISE = sum of the ISE of "
             + ", ".join(f"{c} ({u}^2 s)" + ("" if w == 1 else f" x {w:.3g}")
                         for c, u, w in zip(r["coordinates"], r["units"], r["weights"]))
@@ -115,8 +122,8 @@ def _markdown(results) -> str:
             f"forward {cost['forward_compile_s']:.0f} s, gradient {cost['gradient_compile_s']:.0f}"
             f" s. Wall time of the job {r['wall_s']:.0f} s.",
             "",
-            "| gains | mean ISE | P90 ISE | max ISE | diverged | RMS effort x,y,z,phi,theta,psi,"
-            "q1,q2,q3 |",
+            "| gains | mean ISE | P90 ISE | max ISE | diverged | RMS effort "
+            + ",".join(r["inputs"]) + " |",
             "|---|---|---|---|---|---|",
         ]
         for label, e in ev.items():
@@ -130,6 +137,7 @@ def _markdown(results) -> str:
             lines.append(f"| {label} | " + " | ".join(
                 f"{v:.3g}" for v in e["mean_ise_per_coordinate"]) + " |")
         ratio = np.asarray(r["held_out_effort_ratio_per_coordinate"])
+        inputs = r["inputs"]
         worst = int(np.argmax(ratio))
         raised = np.flatnonzero(ratio > 1 + EFFORT_RTOL)
         factors = r["held_out_ise_reduction_per_method"]
@@ -142,9 +150,9 @@ def _markdown(results) -> str:
             + f". Tuned gains (written to gains.json): **{METHOD_LABELS[r['tuned_method']]}'s**"
             f" (lowest training loss)" + ("" if r["polish"] is None else ", polished")
             + f", x{r['held_out_ise_reduction']:.3g}; RMS effort "
-            f"tuned/default per coordinate: max {ratio.max():.4f} ({COORDINATES[worst]}); effort "
+            f"tuned/default per coordinate: max {ratio.max():.4f} ({inputs[worst]}); effort "
             + ("not raised on any coordinate." if raised.size == 0
-               else "RAISED on " + ", ".join(f"{COORDINATES[i]} (x{ratio[i]:.4f})"
+               else "RAISED on " + ", ".join(f"{inputs[i]} (x{ratio[i]:.4f})"
                                              for i in raised) + "."),
             "",
         ]
@@ -155,7 +163,7 @@ def _markdown(results) -> str:
             lines += [
                 f"Polish: {METHOD_LABELS[pol['start_method']]}'s best iterate used more effort "
                 f"than allowed on the training ensemble (ratio {start.max():.4f} on "
-                f"{COORDINATES[int(np.argmax(start))]}), so L-BFGS continued from it for "
+                f"{inputs[int(np.argmax(start))]}), so L-BFGS continued from it for "
                 f"{len(pol['loss']) - 1} iterations on the penalty with margin "
                 f"{pol['margin']:g} (its rounded corner below the allowed effort): training ISE "
                 f"part {pol['ise_loss'][0]:.4g} -> {pol['ise_loss'][-1]:.4g}, largest effort "
@@ -216,9 +224,10 @@ def write_tune_report(results: list, out: Path) -> list:
     return written + [md, js]
 
 
-def write_tune_run(results: list, out: Path) -> list:
+def write_tune_run(results: list, out: Path, model=None) -> list:
     """Write the files of a tuning run (``jaxuvms.studies.tuning.study.run_tune``'s results):
-    ``gains.json`` (the tuned gains, with what produced them), then ``write_tune_report``'s."""
+    ``gains.json`` (the tuned gains, with what produced them, for ``model``: the ``Model``
+    the run tuned on, None for the seed), then ``write_tune_report``'s."""
     out = Path(out)
     meta = {"source": "jaxuvms tune", "mismatch": "default (nominal_model of the default plant)",
             "controllers": {r["controller"]: {
@@ -229,5 +238,5 @@ def write_tune_run(results: list, out: Path) -> list:
                 "members": r["config"]["members"], "duration_s": r["config"]["duration"],
                 "iterations": r["config"]["iterations"]} for r in results}}
     gains_path = save_gains(out / "gains.json", {r["controller"]: r["tuned_params"]
-                                                for r in results}, meta)
+                                                for r in results}, meta, model)
     return [gains_path] + write_tune_report(results, out)

@@ -1,5 +1,6 @@
 """One tuning job's configuration (``TuneConfig``): its defaults per controller, the ranges of its
-numbers (shared with the command line's options) and the memory check made before any work."""
+numbers (shared with the command line's options), the model it runs on and the memory check
+made before any work."""
 
 from __future__ import annotations
 
@@ -7,12 +8,14 @@ import argparse
 import hashlib
 import json
 import numbers
+import re
 from dataclasses import asdict, dataclass
 
 from jaxuvms import argtypes
 from jaxuvms.argtypes import number
 from jaxuvms.dynamics import DEFAULT_DT
 from jaxuvms.studies.constants import DURATION_MAX
+from jaxuvms.studies.models import model_digest
 from jaxuvms.studies.scenarios import TASKS
 from jaxuvms.studies.tuning.space import TASK_OF, TUNED_FIELDS
 
@@ -33,6 +36,10 @@ CONTROLLER_DEFAULTS = {
 DEFAULT_RUN_TIMES = ("TS 15 min (19.5 min measured at load 3-5), FC 15 min (estimated from a "
                      "2-iteration run, 11.7 min), each plus up to ~2.5 / ~6 min of polish "
                      "(7 gradients, estimated from the measured gradient cost)")
+# controllers tuned on any model (``TuneConfig.model``): the joint-space laws with params_for, on
+# the joint task carried over (``studies.sweep.model_task``: hold_and_sway(model))
+MODEL_CONTROLLERS = ("NN", "DL")
+SHA256_PATTERN = re.compile(r"[0-9a-f]{64}")
 EFFORT_RTOL = 1e-9  # "not raised": tuned/default RMS effort <= 1 + this (rounding of equal gains)
 # (low, high, options of argtypes.number) of every numeric TuneConfig field, finite bounds all:
 # TuneConfig.validate and the command line's options (--members for members, ...) both check them
@@ -115,7 +122,10 @@ class TuneConfig:
 
     ``duration``, ``iterations`` and ``methods`` left at ``None`` take the controller's
     ``CONTROLLER_DEFAULTS``. ``iterations`` counts the iterations of each gradient method
-    (one gradient each; L-BFGS adds its line search's forward evaluations).
+    (one gradient each; L-BFGS adds its line search's forward evaluations). ``model`` and
+    ``model_sha256``: the name and ``studies.models.model_digest`` of the ``Model`` tuned on
+    (``MODEL_CONTROLLERS`` only), None for the seed's fast path; ``run_tune`` checks them
+    against the model it is given, and a resume compares them with the state files'.
     """
 
     controller: str = "NN"
@@ -137,6 +147,8 @@ class TuneConfig:
     cmaes_sigma0: float = 0.5
     seed: int = 0  # CMA-ES seed (the ensemble's seed is the uncertainty spec's)
     decimation: int = 100
+    model: str | None = None  # name of the Model tuned on (None: the seed)
+    model_sha256: str | None = None  # its studies.models.model_digest
 
     def __post_init__(self):
         for key, value in CONTROLLER_DEFAULTS.get(self.controller, {}).items():
@@ -178,8 +190,33 @@ class TuneConfig:
         if self.duration < shortest:
             raise ValueError(f"duration: must be >= {shortest:g} s (10 samples of decimation "
                              f"{self.decimation}), got {self.duration!r}")
+        if (self.model is None) != (self.model_sha256 is None):
+            raise ValueError(f"model_sha256: give model and model_sha256 together (or neither, "
+                             f"the seed), got model {self.model!r}, model_sha256 "
+                             f"{self.model_sha256!r}")
+        if self.model is not None:
+            if not isinstance(self.model, str) or not self.model:
+                raise ValueError(f"model: must be a model's name, got {self.model!r}")
+            if not (isinstance(self.model_sha256, str)
+                    and SHA256_PATTERN.fullmatch(self.model_sha256)):
+                raise ValueError(f"model_sha256: must be 64 lower-case hex digits, got "
+                                 f"{self.model_sha256!r}")
+            if self.controller not in MODEL_CONTROLLERS:
+                raise ValueError(f"controller: on a model (model {self.model!r}) must be one of "
+                                 f"{MODEL_CONTROLLERS} (the joint task, hold_and_sway), got "
+                                 f"{self.controller!r}")
         check_fits_memory(self)
         return self
+
+    def check_model(self, model) -> None:
+        """Refuse ``model`` (a ``Model``, or None for the seed) unless it is the one this
+        configuration names (``model``, ``model_sha256``), naming the field that differs."""
+        name = None if model is None else model.structure.name
+        digest = None if model is None else model_digest(model)
+        for field, value in (("model", name), ("model_sha256", digest)):
+            if getattr(self, field) != value:
+                raise ValueError(f"{field}: the configuration has {getattr(self, field)!r}, the "
+                                 f"model given has {value!r}")
 
     @property
     def n_steps(self) -> int:
@@ -189,9 +226,13 @@ class TuneConfig:
     def resume_fields(self) -> dict:
         """What determines the iterates, as JSON values: every field but ``iterations``,
         ``cmaes_budget``, ``methods`` and ``polish_iterations``, so a resumed run may also be
-        extended or run another method (resume refuses any other change)."""
+        extended or run another method (resume refuses any other change). On the seed
+        (``model`` None) the model fields are left out, so the seed's fingerprints are those
+        of the configurations before models could be tuned."""
         d = asdict(self)
         del d["iterations"], d["cmaes_budget"], d["methods"], d["polish_iterations"]
+        if self.model is None:
+            del d["model"], d["model_sha256"]
         return json.loads(json.dumps(d))
 
     def fingerprint(self) -> str:

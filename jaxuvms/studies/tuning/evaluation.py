@@ -1,5 +1,6 @@
-"""The tuning ensembles (training and held-out members of the default spec, disjoint indices)
-and the held-out evaluation of a controller's gains."""
+"""The tuning ensembles (training and held-out members of the default spec, disjoint indices; on
+a model, of its ``default_model_spec`` as ``sweep --model`` draws them) and the held-out
+evaluation of a controller's gains."""
 
 from __future__ import annotations
 
@@ -9,27 +10,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import ALL_CONTROLLERS
+from jaxuvms.control import ALL_CONTROLLERS, with_plant_current
 from jaxuvms.studies.scenarios import TASKS
 from jaxuvms.studies.tuning.config import TuneConfig
-from jaxuvms.studies.uncertainty import HELD_OUT_OFFSET, default_spec, sample_ensemble
+from jaxuvms.studies.uncertainty import (
+    HELD_OUT_OFFSET,
+    default_model_spec,
+    default_spec,
+    sample_ensemble,
+    sample_model_ensemble,
+)
 
 
 @functools.lru_cache(maxsize=8)
-def _evaluator(controller_name: str, task_name: str, n_steps: int, decimation: int):
-    """One jitted held-out rollout per controller, task and horizon (compiled once, reused)."""
-    task = TASKS[task_name]
+def _evaluator(controller_name: str, task, n_steps: int, decimation: int):
+    """One jitted held-out rollout per controller, task (a hashable ``scenarios.Task``) and
+    horizon (compiled once, reused)."""
     return jax.jit(lambda p, nominal, pl, s0, dt, contact: jax.vmap(lambda a, b: task.run(
         ALL_CONTROLLERS[controller_name], p, nominal, a, b, n_steps, dt, contact_params=contact,
         decimation=decimation))(pl, s0))
 
 
-def evaluate(controller_name: str, params, nominal, ensemble, config: TuneConfig) -> dict:
+def evaluate(controller_name: str, params, nominal, ensemble, config: TuneConfig,
+             task=None) -> dict:
     """Held-out metrics of ``params`` under the evaluation controller (DL with ``sign``) on
-    the controller's task; ISE totals weighted by ``task.total_ise``."""
+    ``task`` (default ``config.task``; ``Problem.task`` on a model); ISE totals weighted by
+    ``task.total_ise``."""
     dtype = jax.tree_util.tree_leaves(params)[0].dtype
-    task = config.task
-    res = _evaluator(controller_name, task.name, config.n_steps, config.decimation)(
+    task = config.task if task is None else task
+    res = _evaluator(controller_name, task, config.n_steps, config.decimation)(
         params, nominal, ensemble.plant, ensemble.state0, jnp.asarray(config.dt, dtype),
         task.contact_params(dtype))
     ise = np.asarray(res.metrics.ise)
@@ -50,10 +59,22 @@ def problem_dtype_of(ensemble):
     return ensemble.state0.zeta.dtype
 
 
-def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64, task="joint"):
+def tuning_ensembles(members: int, held_out_members: int, dtype=jnp.float64, task="joint",
+                     model=None):
     """Training members ``arange(members)`` and held-out ``HELD_OUT_OFFSET + arange(n)`` of the
     default uncertainty spec (disjoint indices), starting from ``task``'s ``initial_zeta``
-    (plus the spec's initial offsets)."""
+    (plus the spec's initial offsets). ``model``: a ``Model`` instead of the seed, members of
+    ``default_model_spec(model)`` drawn around ``with_plant_current(model)`` by
+    ``sample_model_ensemble`` (as ``sweep --model``), starting from ``hold_and_sway``'s zero
+    start plus the spec's start offsets (``task`` is then the joint task's)."""
+    if model is not None:
+        if task != "joint":
+            raise ValueError(f"task: on a model only the joint task (hold_and_sway) is tuned, "
+                             f"got {task!r}")
+        spec, base = default_model_spec(model), with_plant_current(model, "default")
+        return (spec, sample_model_ensemble(spec, np.arange(members), base, dtype),
+                sample_model_ensemble(spec, HELD_OUT_OFFSET + np.arange(held_out_members), base,
+                                      dtype))
     spec = default_spec()
     zeta0 = np.asarray(TASKS[task].initial_zeta(jnp.float64), np.float64)
     train = sample_ensemble(spec, np.arange(members), dtype=dtype, zeta0=zeta0)

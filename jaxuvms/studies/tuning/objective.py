@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import ALL_CONTROLLERS, nominal_model, scenario_plant
+from jaxuvms.control import ALL_CONTROLLERS, nominal_model, scenario_plant, with_plant_current
+from jaxuvms.studies.sweep import model_task
 from jaxuvms.studies.tuning.config import TuneConfig
 from jaxuvms.studies.tuning.space import (
     TRAINING_CONTROLLER,
@@ -29,12 +30,13 @@ class Problem(NamedTuple):
     space: GainSpace
     base: object  # the controller's default params (untuned fields)
     nominal: object
-    plant: object  # batched UVMSParams
+    plant: object  # batched UVMSParams, or a Model with batched parameters
     state0: object  # batched State
     ref_loss: float  # training loss of the defaults (ISE part), the loss unit
-    ref_effort: np.ndarray  # (9,) ensemble-mean RMS effort of the defaults
+    ref_effort: np.ndarray  # (n_dof,) ensemble-mean RMS effort of the defaults
     config: TuneConfig
     contact: object = None  # the task's contact parameters (force task's plane), or None
+    task: object = None  # the scenarios.Task run (make_problem: config.task, or a model's)
 
 
 def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation):
@@ -80,7 +82,7 @@ def objective(problem: Problem, z, controller=None, margin=None):
     controller = controller or ALL_CONTROLLERS[TRAINING_CONTROLLER[cfg.controller]]
     params = params_from_z(problem.space, z, problem.base)
     dt = jnp.asarray(cfg.dt, z.dtype)
-    ise, effort, diverged = _member_costs(controller, cfg.task, params,
+    ise, effort, diverged = _member_costs(controller, problem.task, params,
                                           (problem.nominal, problem.plant, problem.state0,
                                            problem.contact),
                                           cfg.n_steps, dt, cfg.decimation)
@@ -92,17 +94,35 @@ def objective(problem: Problem, z, controller=None, margin=None):
     return ise_loss + penalty, aux
 
 
-def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64) -> Problem:
-    """Problem on ``ensemble`` (``.plant``, ``.state0`` batched); defaults measured on it."""
+def tuning_task(config: TuneConfig, model=None):
+    """The ``scenarios.Task`` ``config``'s controller is tuned on: ``config.task`` on the seed,
+    the joint task carried over to ``model`` (``studies.sweep.model_task``) on a ``Model``."""
+    config.check_model(model)
+    return config.task if model is None else model_task(model)
+
+
+def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64, model=None) -> Problem:
+    """Problem on ``ensemble`` (``.plant``, ``.state0`` batched); defaults measured on it.
+
+    ``model``: the ``Model`` that ``config`` names (``TuneConfig.check_model``), or None for
+    the seed. On a model the controller's nominal model is ``nominal_model(
+    with_plant_current(model))`` and its defaults ``params_for(model)``, as ``sweep --model``
+    runs them; the gain box is ``gain_space(..., model=model)`` (DL's ``mu`` capped over the
+    tuning horizon, ``space``'s docstring)."""
     config.validate()
     name = config.controller
-    nominal = nominal_model(scenario_plant("default", dtype), "default")
-    space = gain_space(name, nominal, config.dt)
-    base = ALL_CONTROLLERS[name].default_params(dtype)
+    task = tuning_task(config, model)
+    if model is None:
+        nominal = nominal_model(scenario_plant("default", dtype), "default")
+        base = ALL_CONTROLLERS[name].default_params(dtype)
+    else:
+        nominal = nominal_model(with_plant_current(model, "default"), "default")
+        base = ALL_CONTROLLERS[name].params_for(model, dtype)
+    space = gain_space(name, nominal, config.dt, model, config.duration)
     controller = ALL_CONTROLLERS[TRAINING_CONTROLLER[name]]
-    contact = config.task.contact_params(dtype)
+    contact = task.contact_params(dtype)
     ise, effort, diverged = jax.jit(functools.partial(
-        _member_costs, controller, config.task, n_steps=config.n_steps,
+        _member_costs, controller, task, n_steps=config.n_steps,
         decimation=config.decimation))(
         base, (nominal, ensemble.plant, ensemble.state0, contact),
         dt=jnp.asarray(config.dt, dtype))
@@ -110,7 +130,8 @@ def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64) -> Problem:
         raise ValueError(f"ensemble: the default {name} gains diverge on "
                          f"{int(jnp.sum(diverged))} training member(s); narrow the spec")
     return Problem(space, base, nominal, ensemble.plant, ensemble.state0,
-                   float(jnp.mean(ise)), np.asarray(jnp.mean(effort, axis=0)), config, contact)
+                   float(jnp.mean(ise)), np.asarray(jnp.mean(effort, axis=0)), config, contact,
+                   task)
 
 
 def problem_dtype(problem: Problem):

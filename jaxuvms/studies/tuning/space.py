@@ -1,5 +1,18 @@
 """The tuned gains of each controller, their boxes, and the log-sigmoid map from an unconstrained
-``z`` to gains inside the box (``jaxuvms.studies.tuning``'s docstring: "Parameterisation")."""
+``z`` to gains inside the box (``jaxuvms.studies.tuning``'s docstring: "Parameterisation").
+
+On any ``Model`` (``gain_bounds(..., model=...)``) the boxes are the same factors around
+``Controller.params_for(model)`` (NN's per-coordinate gains are the seed's vehicle values and
+its joints' median, so the Hurwitz argument of the docstring holds as it stands), with DL's
+caps carried over: ``rho_w <= c_w / dt`` as on the seed, and ``mu`` (per coordinate on a model)
+capped by a common factor so that ``dt lambda_max(M(zeta_d)^-1 diag(mu)) <= 1`` along
+``hold_and_sway(model)`` over the tuning horizon (``mu_cap_factor``; with a scalar ``mu``
+that is the seed's ``mu <= lambda_min(M) / dt``). Over the horizon, not over a whole period
+as on the seed: along a whole period the defaults of ``params_for`` themselves can break the
+bound (on ``bluerov2-alpha5`` the first joint's effective inertia varies about 20-fold with
+the arm's pose, and at its worst pose of a period the defaults reach ``dt lambda_max`` = 2.39,
+2001 samples; 0.33 over the first second), so a box over the whole period would not contain
+them."""
 
 from __future__ import annotations
 
@@ -9,9 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuvms.control import ALL_CONTROLLERS, joint_task
+from jaxuvms.control import ALL_CONTROLLERS, hold_and_sway, joint_task
 from jaxuvms.control.interface import flat_fields, with_fields
-from jaxuvms.dynamics import DEFAULT_DT, mass_matrix
+from jaxuvms.dynamics import DEFAULT_DT, chain, mass_matrix
 
 TUNED_FIELDS = {  # dotted names for nested parameters (control.interface.flat_fields)
     "NN": ("k_p", "k_d", "k_i", "gamma"),
@@ -37,11 +50,32 @@ def lambda_min_along_joint_task(nominal, dt=DEFAULT_DT, duration=20.0, samples=8
     return float(jnp.min(eig))
 
 
-def gain_bounds(name: str, nominal, dt=DEFAULT_DT) -> dict:
-    """``{field: (lo, hi)}`` (NumPy arrays shaped like the field); see the module docstring."""
+def mu_cap_factor(nominal, mu, dt=DEFAULT_DT, duration=20.0, samples=81) -> float:
+    """Largest ``c`` with ``dt lambda_max(M^-1 diag(c mu)) <= 1`` at ``samples`` times
+    ``zeta_d(t)``, ``t`` in [0, ``duration``] s, of ``hold_and_sway(nominal)`` (a ``Model``;
+    ``chain.mass_matrix``), ``mu``
+    (n_dof,) the default per-coordinate ``mu``. ``lambda_max(M^-1 D)`` is that of the
+    symmetric ``D^1/2 M^-1 D^1/2``; the explicit inner loop of DL is monotone below 1."""
+    reference = hold_and_sway(nominal)
+    ks = np.linspace(0, round(duration / dt), samples).astype(int)
+    zetas = jax.vmap(lambda k: reference(k, jnp.asarray(dt)).pos)(jnp.asarray(ks))
+    root = jnp.sqrt(jnp.asarray(mu, jnp.float64))
+
+    def lam_max(z):
+        a = root[:, None] * jnp.linalg.inv(chain.mass_matrix(nominal, z)) * root[None, :]
+        return jnp.max(jnp.linalg.eigvalsh(0.5 * (a + a.T)))
+    return float(1.0 / (dt * jnp.max(jax.vmap(lam_max)(zetas))))
+
+
+def gain_bounds(name: str, nominal, dt=DEFAULT_DT, model=None, horizon=None) -> dict:
+    """``{field: (lo, hi)}`` (NumPy arrays shaped like the field); see the module docstring.
+    ``model``: a ``Model`` (its controller's nominal model ``nominal``), boxes around
+    ``params_for(model)``, DL's ``mu`` capped over ``horizon`` s (the tuning horizon; None:
+    one period, 20 s); None: the seed's around ``default_params``, capped over one period."""
     if name not in TUNED_FIELDS:
         raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got {name!r}")
-    defaults = ALL_CONTROLLERS[name].default_params(None)
+    controller = ALL_CONTROLLERS[name]
+    defaults = controller.default_params(None) if model is None else controller.params_for(model)
     values = flat_fields(defaults)
     bounds = {}
     for f in TUNED_FIELDS[name]:
@@ -49,7 +83,10 @@ def gain_bounds(name: str, nominal, dt=DEFAULT_DT) -> dict:
         factor = BOX_FACTORS.get((name, f), BOX_FACTOR)
         bounds[f] = (g / factor, g * factor)
     if name == "DL":
-        mu_max = lambda_min_along_joint_task(nominal, dt) / dt  # dt mu / lambda_min <= 1
+        mu_max = (lambda_min_along_joint_task(nominal, dt) / dt if model is None  # dt mu/lambda<=1
+                  else np.asarray(values["mu"], np.float64)
+                  * mu_cap_factor(nominal, values["mu"], dt,
+                                  20.0 if horizon is None else horizon))
         lo, hi = bounds["mu"]
         bounds["mu"] = (lo, np.minimum(hi, mu_max))
         lo, hi = bounds["rho_w"]
@@ -75,8 +112,9 @@ class GainSpace(NamedTuple):
         return int(self.lo.size)
 
 
-def gain_space(name: str, nominal, dt=DEFAULT_DT) -> GainSpace:
-    bounds = gain_bounds(name, nominal, dt)
+def gain_space(name: str, nominal, dt=DEFAULT_DT, model=None, horizon=None) -> GainSpace:
+    """The ``GainSpace`` of ``gain_bounds(name, nominal, dt, model, horizon)``."""
+    bounds = gain_bounds(name, nominal, dt, model, horizon)
     fields = TUNED_FIELDS[name]
     shapes = tuple(np.shape(bounds[f][0]) for f in fields)
     lo = np.concatenate([np.ravel(bounds[f][0]) for f in fields])

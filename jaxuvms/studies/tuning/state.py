@@ -31,7 +31,8 @@ def state_header(config: TuneConfig) -> dict:
 def load_state(path: Path, config: TuneConfig) -> dict:
     """The saved arrays of ``path`` (name -> array) if it is an intact state file of
     ``config``, else ValueError naming the file and why: unreadable, its checksum does not match
-    its contents, another format, or each differing field (``field: saved -> new``). A file
+    its contents, another format, or each differing field (``field: saved -> new``; e.g.
+``model: 'bluerov2-alpha5' -> 'ax12-bench'``, or ``-> None`` for the seed). A file
     without a checksum (written before state files carried one) is read as it is."""
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -53,9 +54,10 @@ def load_state(path: Path, config: TuneConfig) -> dict:
     if saved is None:  # written before the configuration was saved with the state
         what = f"fingerprint {saved_fingerprint} -> {config.fingerprint()}"
     else:
-        new = config.resume_fields()
-        what = "; ".join(f"{k}: {saved.get(k)!r} -> {v!r}" for k, v in new.items()
-                         if saved.get(k) != v)
+        new = config.resume_fields()  # a field one side lacks (the seed's model) reads None
+        keys = list(new) + [k for k in saved if k not in new]
+        what = "; ".join(f"{k}: {saved.get(k)!r} -> {new.get(k)!r}" for k in keys
+                         if saved.get(k) != new.get(k))
     raise ValueError(f"resume: {path} belongs to another tuning configuration ({what}); use a "
                      "new --out or the same options")
 

@@ -1,5 +1,7 @@
 """One tuning run, stage by stage: problem -> cost -> optimise -> evaluate -> polish
-(``tune_controller``), for every configuration of a run (``run_tune``)."""
+(``tune_controller``), for every configuration of a run (``run_tune``), on the seed or on any
+``Model`` (``model=``: its ensembles, nominal model, defaults and task as ``sweep --model``
+has them; the configurations name it, ``TuneConfig.model``)."""
 
 from __future__ import annotations
 
@@ -21,6 +23,8 @@ from jaxuvms.studies.tuning.accounting import (
 )
 from jaxuvms.studies.tuning.config import EFFORT_RTOL, TuneConfig
 from jaxuvms.studies.tuning.evaluation import evaluate, problem_dtype_of, tuning_ensembles
+from jaxuvms.studies.constants import COORDINATES
+from jaxuvms.studies.models import coordinates
 from jaxuvms.studies.tuning.objective import compiled_functions, make_problem, problem_dtype
 from jaxuvms.studies.tuning.optimizers import polish, run_adam, run_cmaes, run_lbfgs
 from jaxuvms.studies.tuning.space import TRAINING_CONTROLLER, params_from_z, z_from_params
@@ -28,12 +32,14 @@ from jaxuvms.studies.tuning.state import check_resume, state_path
 
 
 def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False,
-                    log=True) -> dict:
-    """Adam and CMA-ES for ``config.controller`` on ``train``; before/after on ``held_out``."""
+                    log=True, model=None) -> dict:
+    """Adam and CMA-ES for ``config.controller`` on ``train``; before/after on ``held_out``.
+    ``model``: the ``Model`` that ``config`` names (None: the seed)."""
     out.mkdir(parents=True, exist_ok=True)
     name = config.controller
     start = time.perf_counter()
-    problem = make_problem(config, train, problem_dtype_of(train))
+    problem = make_problem(config, train, problem_dtype_of(train), model)
+    task = problem.task
     fwd, grad = compiled_functions(problem)
     dtype = problem_dtype(problem)
     z0 = jnp.asarray(z_from_params(problem.space, problem.base), dtype)
@@ -53,16 +59,17 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
     best_z = {m: best_iterate(m, h) for m, h in hists.items()}
     finals = {m: float(np.nanmin(method_losses(m, h))) for m, h in hists.items()}
     tuned_method = min(finals, key=finals.get)  # lowest training loss (held-out not looked at)
-    evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config)}
+    evals = {"default": evaluate(name, problem.base, problem.nominal, held_out, config, task)}
     for m in hists:
         evals[m] = evaluate(name, params_from_z(problem.space, jnp.asarray(best_z[m], dtype),
-                                                problem.base), problem.nominal, held_out, config)
+                                                problem.base), problem.nominal, held_out, config,
+                            task)
     comparison = {"cmaes": None, "methods": {
         m: {"final_loss": finals[m], "equivalents": spent[m]} for m in hists}}
     if cmaes is not None and len(cmaes["best_loss"]):
         cma_params = params_from_z(problem.space, jnp.asarray(cmaes["best_z"][-1], dtype),
                                    problem.base)
-        evals["cmaes"] = evaluate(name, cma_params, problem.nominal, held_out, config)
+        evals["cmaes"] = evaluate(name, cma_params, problem.nominal, held_out, config, task)
         target = float(cmaes["best_loss"][-1])
         cma_total = float(cmaes["evaluations"][-1])
         default_loss = float(fwd(z0)[0])  # 1 unless effort_margin > 0 (then + the penalty)
@@ -84,15 +91,18 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
                         equivalents=method_spent("lbfgs", polished, ratio))
         z_tuned, tuned_key = polished["z"][-1], "polished"
         evals["polished"] = evaluate(name, params_from_z(problem.space, jnp.asarray(
-            z_tuned, dtype), problem.base), problem.nominal, held_out, config)
+            z_tuned, dtype), problem.base), problem.nominal, held_out, config, task)
     tuned = params_from_z(problem.space, jnp.asarray(z_tuned, dtype), problem.base)
     effort_ratio = (np.asarray(evals[tuned_key]["mean_rms_effort_per_coordinate"])
                     / np.asarray(evals["default"]["mean_rms_effort_per_coordinate"]))
     result = {
         "controller": name, "training_controller": TRAINING_CONTROLLER[name],
-        "task": config.task.name, "task_title": config.task.title,
-        "coordinates": config.task.coordinates, "units": config.task.units,
-        "weights": config.task.total_weights(),
+        "task": task.name, "task_title": task.title,
+        "coordinates": task.coordinates, "units": task.units,
+        "weights": task.total_weights(),
+        "inputs": COORDINATES if model is None else coordinates(model.structure)[0],
+        "model": None if model is None else {"name": config.model,
+                                             "sha256": config.model_sha256},
         "config": asdict(config), "bounds": {"lo": problem.space.lo, "hi": problem.space.hi,
                                              "fields": problem.space.fields},
         "training_reference": {"mean_ise": problem.ref_loss, "rms_effort": problem.ref_effort},
@@ -108,17 +118,20 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
     return result
 
 
-def run_tune(configs: list, out: Path, resume=False, log=True) -> dict:
+def run_tune(configs: list, out: Path, resume=False, log=True, model=None) -> dict:
     """Tune every config's controller (``tune_controller``), its state files in ``out``; with
     ``resume``, those files are checked against ``configs`` first (``check_resume``). Returns
     ``{"results": [...]}``, one result per config; ``jaxuvms.reports.tune.write_tune_run``
-    writes gains.json, the curves, the report and tune.json."""
+    writes gains.json, the curves, the report and tune.json. ``model``: a ``Model`` that every
+    config names (``TuneConfig.check_model``, checked first), or None for the seed."""
     out = Path(out)
+    for config in configs:
+        config.check_model(model)
     if resume:
         check_resume(configs, out)
     results = []
     for config in configs:
         _, train, held_out = tuning_ensembles(config.members, config.held_out_members,
-                                              task=config.task.name)
-        results.append(tune_controller(config, train, held_out, out, resume, log))
+                                              task=config.task.name, model=model)
+        results.append(tune_controller(config, train, held_out, out, resume, log, model))
     return {"results": results}
