@@ -12,16 +12,16 @@ $(VENV)/.installed-%: pyproject.toml
 	$(PY) -m pip install --quiet -e ".[$*]"
 	touch $@
 
-reproduce: $(VENV)/.installed-plot
+reproduce: $(VENV)/.installed-plot,progress
 	$(PY) -m jaxuvms reproduce --out runs/reproduce
 
-simulate: $(VENV)/.installed-plot
+simulate: $(VENV)/.installed-plot,progress
 	$(PY) -m jaxuvms simulate --out runs/simulate
 
-sweep: $(VENV)/.installed-plot,sweep
+sweep: $(VENV)/.installed-plot,progress,sweep
 	$(PY) -m jaxuvms sweep --out runs/sweep --resume
 
-tune: $(VENV)/.installed-plot,tune
+tune: $(VENV)/.installed-plot,progress,tune
 	$(PY) -m jaxuvms tune --out runs/tune --resume
 
 # One pytest process per test folder, as many at once as the machine has cores (tests/run.py

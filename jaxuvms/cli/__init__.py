@@ -13,6 +13,7 @@ import sys
 
 from jaxuvms.argtypes import UsageError
 from jaxuvms.cli import compile_cache
+from jaxuvms.studies import progress
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +29,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--compile-cache", metavar="DIR|off", default=None,
                         help="folder of JAX's persistent compilation cache, or 'off' (default: "
                              "$JAXUVMS_COMPILE_CACHE, else ~/.cache/jaxuvms/xla)")
+    parser.add_argument("--progress", choices=progress.MODES, default=None,
+                        help="how long phases (compilation included) show their progress: a "
+                             "bar with ETA on a terminal (needs tqdm: the 'progress' extra), "
+                             "log lines, or nothing (default: $JAXUVMS_PROGRESS, else auto: "
+                             "a bar on a terminal, log lines otherwise)")
     sub = parser.add_subparsers(dest="command", required=True)
     add_reproduce_parser(sub)
     add_simulate_parser(sub)
@@ -42,6 +48,11 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     compile_cache.enable(compile_cache.resolve(args.compile_cache))
+    try:
+        progress.set_mode(args.progress)
+        progress.resolved_mode()  # a bad $JAXUVMS_PROGRESS is refused before any work
+    except ValueError as exc:
+        parser.error(str(exc))
     try:
         return args.func(args)
     except UsageError as exc:  # a bad value found after parsing: a usage error, status 2

@@ -84,7 +84,6 @@ import dataclasses
 import functools
 import hashlib
 import math
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -108,6 +107,7 @@ from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT, Model
 from jaxuvms.studies.cluster import DEFAULT_BARRIER_TIMEOUT, MAX_TIMEOUT, barrier
 from jaxuvms.studies.models import coordinates, model_digest
+from jaxuvms.studies.progress import compiling, phase
 from jaxuvms.studies.run_store import RunFolder
 from jaxuvms.studies.scenarios import TASKS, Task, get_task
 from jaxuvms.studies.uncertainty import (
@@ -390,15 +390,18 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
 
     def run_chunk(name, c):
         t0 = time.perf_counter()
-        if name not in compiled:  # first built by a controller's first chunk, run alone
-            compiled[name] = (_chunk_function(task, ALL_CONTROLLERS[name], config.n_steps,
-                                              config.method),
-                              jax.device_put(params[name], replicated))
-        fn, cparams = compiled[name]
         ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0) if model is None else \
             sample_model_ensemble(spec, chunks[c], base, dtype)
         plant = jax.device_put(_pad(ens.plant, padded), batched)
         state0 = jax.device_put(_pad(ens.state0, padded), batched)
+        if name not in compiled:  # compiled by a controller's first chunk, run alone
+            cparams = jax.device_put(params[name], replicated)
+            with compiling(f"sweep {name}", enabled=progress):
+                fn = _chunk_function(task, ALL_CONTROLLERS[name], config.n_steps,
+                                     config.method).lower(
+                    cparams, nominal, plant, state0, dt, max_abs).compile()
+            compiled[name] = (fn, cparams)
+        fn, cparams = compiled[name]
         metrics, diverged, diverged_step = jax.device_get(
             fn(cparams, nominal, plant, state0, dt, max_abs))
         n = len(chunks[c])
@@ -429,20 +432,23 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
         stopped = len(now) < len(pending)
 
         ran, first_seconds, run_seconds = 0, None, 0.0
+        bar = phase(f"sweep {name}", total=len(pending), unit="chunks", enabled=progress)
         # the first chunk alone (it compiles), then the others on ``workers`` threads at once
-        for group, threads in ((now[:1], 1), (now[1:], workers)):
-            t0 = time.perf_counter()
-            for c, arrays, seconds in _run_chunks(functools.partial(run_chunk, name), group,
-                                                  threads):
-                results[name][c] = arrays
-                ran += 1
-                if progress:
-                    _progress(name, ran, len(pending), len(chunks[c]), seconds,
-                              int(np.sum(arrays["diverged"])), workers)
-            if first_seconds is None:
-                first_seconds = time.perf_counter() - t0 if group else None
-            else:
-                run_seconds = time.perf_counter() - t0
+        with bar:
+            for group, threads in ((now[:1], 1), (now[1:], workers)):
+                t0 = time.perf_counter()
+                if group and threads > 1:
+                    bar.rebase()  # the ETA from the chunks that run together, not the first
+                for c, arrays, seconds in _run_chunks(functools.partial(run_chunk, name),
+                                                      group, threads):
+                    results[name][c] = arrays
+                    ran += 1
+                    bar.update(info=f"{len(chunks[c]) / seconds:.1f} members/s, "
+                                    f"{int(np.sum(arrays['diverged']))} diverged")
+                if first_seconds is None:
+                    first_seconds = time.perf_counter() - t0 if group else None
+                else:
+                    run_seconds = time.perf_counter() - t0
         budget -= ran
         timing["per_controller"][name] = {
             "chunks_run": ran,
@@ -490,12 +496,3 @@ def _run_chunks(run_chunk, chunks, workers):
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
-
-def _progress(name, done, total, n, seconds, diverged, workers=1):
-    """One line per chunk on stderr; the ETA assumes the remaining chunks take as long as this
-    one (the first includes the compile), ``workers`` at a time."""
-    rate = n / seconds if seconds > 0 else float("inf")
-    eta = (total - done) * seconds / workers
-    print(f"sweep {name}: chunk {done}/{total}, {n} members in {seconds:.1f} s "
-          f"({rate:.1f} members/s), {diverged} diverged, ETA {eta:.0f} s",
-          file=sys.stderr, flush=True)

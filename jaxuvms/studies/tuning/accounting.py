@@ -8,11 +8,15 @@ import time
 import jax
 import numpy as np
 
+from jaxuvms.studies.progress import compiling
 
-def _compiled_in(fn, z) -> float:
-    """Seconds of the first call (compile + one evaluation) minus a second call's."""
+
+def _compiled_in(fn, z, label: str, log: bool) -> float:
+    """Seconds of the first call (compile + one evaluation) minus a second call's; the first
+    shown as a compilation (``jaxuvms.studies.progress``)."""
     start = time.perf_counter()
-    jax.block_until_ready(fn(z))
+    with compiling(label, enabled=log):
+        jax.block_until_ready(fn(z))
     first = time.perf_counter() - start
     return first - _once(fn, z)
 
@@ -23,13 +27,15 @@ def _once(fn, z) -> float:
     return time.perf_counter() - start
 
 
-def measure_cost_ratio(fwd, grad, z, repeats=5) -> dict:
+def measure_cost_ratio(fwd, grad, z, repeats=5, name: str = "", log: bool = True) -> dict:
     """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio.
 
     The two are timed alternately (forward, gradient, forward, ...), so a change of the
-    machine's load during the measurement falls on both."""
-    compile_fwd = _compiled_in(fwd, z)
-    compile_grad = _compiled_in(grad, z)
+    machine's load during the measurement falls on both. The two compilations are shown as
+    progress phases (``tune <name> forward loss``, ``... gradient``) unless ``log`` is False."""
+    prefix = f"tune {name} " if name else "tune "
+    compile_fwd = _compiled_in(fwd, z, prefix + "forward loss", log)
+    compile_grad = _compiled_in(grad, z, prefix + "gradient", log)
     times = np.array([(_once(fwd, z), _once(grad, z)) for _ in range(repeats)])
     t_fwd, t_grad = (float(v) for v in np.median(times, axis=0))
     return {"forward_s": t_fwd, "gradient_s": t_grad, "grad_cost_ratio": t_grad / t_fwd,

@@ -4,14 +4,13 @@ saving its state after every iteration or generation so a resumed run continues 
 
 from __future__ import annotations
 
-import sys
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.studies.progress import phase
 from jaxuvms.studies.tuning import lbfgs
 from jaxuvms.studies.tuning.config import EFFORT_RTOL, TuneConfig
 from jaxuvms.studies.tuning.objective import Problem, problem_dtype
@@ -25,13 +24,6 @@ def optimiser(config: TuneConfig):
     return optax.apply_if_finite(
         optax.chain(optax.clip_by_global_norm(config.clip_norm),
                     optax.adam(config.learning_rate)), max_consecutive_errors=5)
-
-
-def _progress(label, i, total, start, loss, extra=""):
-    elapsed = time.perf_counter() - start
-    eta = elapsed / max(i, 1) * (total - i)
-    print(f"[tune {label}] {i}/{total} loss {loss:.4g} {extra} {elapsed:.0f} s, "
-          f"ETA {eta:.0f} s", file=sys.stderr, flush=True)
 
 
 def run_adam(problem: Problem, grad, fwd, state_path: Path, resume=False, log=True) -> dict:
@@ -52,7 +44,7 @@ def run_adam(problem: Problem, grad, fwd, state_path: Path, resume=False, log=Tr
     if resume and state_path.exists():
         z, opt_state, hist, start_iter = _load_adam(state_path, cfg, opt_state, dtype)
     step = jax.jit(lambda g, s, z: _adam_step(opt, g, s, z))
-    start = time.perf_counter()
+    bar = phase(f"tune {cfg.controller} adam", cfg.iterations, "iterations", start_iter, log)
     for k in range(start_iter, cfg.iterations):
         (loss, aux), g = grad(z)
         gnorm = float(jnp.linalg.norm(g))
@@ -70,9 +62,8 @@ def run_adam(problem: Problem, grad, fwd, state_path: Path, resume=False, log=Tr
             **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)},
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
-        if log:
-            _progress(f"{cfg.controller} adam", k + 1, cfg.iterations, start, float(loss),
-                      f"|grad| {gnorm:.3g}")
+        bar.update(info=f"loss {float(loss):.4g}, |grad| {gnorm:.3g}")
+    bar.close()
     final_loss, final_aux = fwd(z)
     out = {key: np.asarray(v) for key, v in hist.items()}
     out["final_loss"] = float(final_loss)
@@ -146,7 +137,8 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
         st = lbfgs.init(z_from_params(problem.space, problem.base) if z0 is None else z0,
                         value_and_grad)
         record(st)
-    start, done = time.perf_counter(), len(hist["loss"]) - 1
+    done = len(hist["loss"]) - 1
+    bar = phase(f"tune {cfg.controller} {label}", iterations, "iterations", done, log)
     for k in range(done, iterations):
         if st.converged:
             break
@@ -158,10 +150,9 @@ def run_lbfgs(problem: Problem, grad, fwd, state_path: Path, resume=False, log=T
             **{f"state_{f}": np.asarray(v) for f, v in zip(st._fields, st)},
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
-        if log:
-            _progress(f"{cfg.controller} {label}", k + 1, iterations, start, st.f,
-                      f"|grad| {hist['grad_norm'][-1]:.3g}, {st.values} forward + "
-                      f"{st.gradients} gradients")
+        bar.update(info=f"loss {st.f:.4g}, |grad| {hist['grad_norm'][-1]:.3g}, {st.values} "
+                        f"forward + {st.gradients} gradients")
+    bar.close()
     out = {key: np.asarray(v) for key, v in hist.items()}
     out.update(converged=bool(st.converged), spent_values=int(st.values),
                spent_gradients=int(st.gradients))
@@ -227,7 +218,7 @@ def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=Fal
         if hist["best_loss"]:
             best = (float(hist["best_loss"][-1]), np.asarray(hist["best_z"][-1]))
     evaluations = int(hist["evaluations"][-1]) if hist["evaluations"] else 0
-    start = time.perf_counter()
+    bar = phase(f"tune {cfg.controller} cma-es", int(budget), "evaluations", evaluations, log)
     while evaluations + es.popsize <= budget:
         xs = es.ask()
         losses = [float(fwd(jnp.asarray(x, dtype))[0]) for x in xs]
@@ -247,9 +238,8 @@ def run_cmaes(problem: Problem, fwd, budget: float, state_path: Path, resume=Fal
             **state_header(cfg), "asked": np.stack(asked), "told": np.stack(told),
             **{f"hist_{key}": np.asarray(v) for key, v in hist.items()},
         })
-        if log:
-            _progress(f"{cfg.controller} cma-es", evaluations, int(budget), start,
-                      best[0], f"(pop {es.popsize})")
+        bar.update(len(xs), info=f"best loss {best[0]:.4g} (pop {es.popsize})")
+    bar.close()
     out = {key: np.asarray(v) for key, v in hist.items()}
     out["popsize"] = int(es.popsize)
     out["budget"] = float(budget)
