@@ -105,3 +105,42 @@ def test_the_shortest_accepted_run_holds_two_samples():
     assert config.n_steps == 20 and config.n_samples == 2
     assert JointTaskConfig(duration=0.02, dt=0.0015).min_duration == pytest.approx(0.021)
     assert JointTaskConfig(duration=0.021, dt=0.0015).validate().n_steps == 14
+
+
+def test_an_interrupted_reproduce_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    """Stages saved as they end (OUT/pieces); ``resume`` reads them back, runs only the rest,
+    and gives what one uninterrupted run gives, to the bit; another run's folder is refused."""
+    import jaxuvms.studies.reproduce as rep
+
+    config = JointTaskConfig(duration=0.2, controllers=("BS", "NN"))
+    whole = rep.run_reproduce(config, bench=False, progress=False)
+    real, calls = rep.run_joint_controller, []
+
+    def interrupted(name, *args):
+        calls.append(name)
+        if name == "NN":
+            raise KeyboardInterrupt
+        return real(name, *args)
+
+    monkeypatch.setattr(rep, "run_joint_controller", interrupted)
+    store = rep.reproduce_store(tmp_path, config, None, False, jnp.float64, resume=False)
+    with pytest.raises(KeyboardInterrupt):
+        rep.run_reproduce(config, bench=False, store=store, progress=False)
+    assert sorted(p.name for p in (tmp_path / "pieces").iterdir()) == ["joint_task_BS.npz"]
+
+    monkeypatch.setattr(rep, "run_joint_controller",
+                        lambda name, *args: calls.append(name) or real(name, *args))
+    calls.clear()
+    store = rep.reproduce_store(tmp_path, config, None, False, jnp.float64, resume=True)
+    resumed = rep.run_reproduce(config, bench=False, store=store, progress=False)
+    assert calls == ["NN"]  # BS read back, not recomputed
+    for a, b in zip(whole["joint_task"]["runs"], resumed["joint_task"]["runs"]):
+        assert a["label"] == b["label"] and a["mismatch"] == b["mismatch"]
+        for key in ("ise", "iae", "zeta", "tau"):
+            np.testing.assert_array_equal(a[key], b[key])
+    assert resumed["joint_task"]["findings"] == whole["joint_task"]["findings"]
+
+    other = JointTaskConfig(duration=0.3, controllers=("BS", "NN"))
+    with pytest.raises(ValueError, match=r"joint_task\.duration: folder has 0\.2, this run has "
+                                         r"0\.3"):
+        rep.reproduce_store(tmp_path, other, None, False, jnp.float64, resume=True)

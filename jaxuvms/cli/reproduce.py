@@ -15,7 +15,7 @@ from jaxuvms.reports.tasks import VERDICTS as CRITERION_VERDICTS
 from jaxuvms.studies.constants import DT_MIN, DURATION_MAX
 from jaxuvms.studies.gains import load_gains
 from jaxuvms.studies.joint_task import JOINT_SAMPLE_VALUES, JointTaskConfig
-from jaxuvms.studies.reproduce import run_reproduce
+from jaxuvms.studies.reproduce import reproduce_store, run_reproduce
 from jaxuvms.studies.tasks import TASK_SAMPLE_VALUES, TasksConfig
 
 VERDICTS = {True: "reproduced", False: "NOT reproduced", None: "not assessed",
@@ -51,6 +51,10 @@ def add_reproduce_parser(sub):
     rep.add_argument("--tasks-duration", type=duration, default=TasksConfig.duration,
                      help=f"seconds of each Chapter 4 task, at most {DURATION_MAX:g} (30 = the "
                           "whole triangle; criteria that need a longer run are not assessed)")
+    rep.add_argument("--resume", action="store_true",
+                     help="continue an interrupted run in OUT: the stages it saved "
+                          "(OUT/pieces) are read back, the others run; refused, naming what "
+                          "differs, when OUT holds a run of other options (OUT/manifest.json)")
     rep.set_defaults(func=cmd_reproduce)
 
 
@@ -78,8 +82,13 @@ def cmd_reproduce(args) -> int:
         if not skipped:
             writable_folder(out / sub)
 
-    result = run_reproduce(config, tasks_config, bench=not args.no_bench,
-                           dtype=jnp.dtype(args.dtype))
+    dtype = jnp.dtype(args.dtype)
+    try:  # a folder of another run is refused before anything compiles
+        store = reproduce_store(out, config, tasks_config, not args.no_bench, dtype, args.resume)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    result = run_reproduce(config, tasks_config, bench=not args.no_bench, dtype=dtype,
+                           store=store)
     written = write_reproduce_report(result, out)
     joint = result["joint_task"]
     for r in joint["runs"]:

@@ -29,9 +29,6 @@ import numpy as np
 from jaxuvms.control import (
     CONTROLLERS,
     PRINTED_MU,
-    closed_loop,
-    joint_task,
-    joint_task_initial_zeta,
     nominal_model,
     scenario_plant,
 )
@@ -41,6 +38,7 @@ from jaxuvms.dynamics import DEFAULT_DT, State
 from jaxuvms.studies.constants import COORDINATES
 from jaxuvms.studies.gains import load_gains
 from jaxuvms.studies.sampled import SampledRun, sampled_span
+from jaxuvms.studies.scenarios import TASKS
 
 PERIOD = 2 * np.pi / JOINT_TASK_FREQUENCY  # 20 s, the period of (3.85)
 JOINT_CONTROLLERS = ("BS", "NN", "DL")
@@ -109,41 +107,54 @@ def run_joint_task(config: JointTaskConfig = JointTaskConfig(), dtype=jnp.float6
     """Run every configured controller on the joint task; host (NumPy) results and findings."""
     config.validate()
     file_gains = load_gains(config.gains_file, dtype) if config.gains_file else {}
-    dt = jnp.asarray(config.dt, dtype)
-    state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
-    runs = []
-    for name in config.controllers:
-        controller = CONTROLLERS[name]
-        members = _members(name, config, dtype, file_gains)
-        plants = [scenario_plant(m, dtype) for _, m, _ in members]
-        nominals = [nominal_model(p, m) for p, (_, m, _) in zip(plants, members)]
-        start = time.perf_counter()
-        res = jax.vmap(lambda c, n, p: closed_loop(
-            controller, c, n, p, state0, config.n_steps, dt, joint_task,
-            decimation=config.decimation))(
-            _stack([c for _, _, c in members]), _stack(nominals), _stack(plants))
-        res = jax.device_get(res)
-        wall = time.perf_counter() - start
-        for i, (label, mismatch, _) in enumerate(members):
-            runs.append({
-                "label": label,
-                "controller": name,
-                "mismatch": mismatch,
-                "t": np.asarray(res.t[i]),
-                "zeta": np.asarray(res.zeta[i]),
-                "zeta_d": np.asarray(res.zeta_d[i]),
-                "tau": np.asarray(res.tau[i]),
-                "ise": np.asarray(res.metrics.ise[i]),
-                "iae": np.asarray(res.metrics.iae[i]),
-                "max_abs_error": np.asarray(res.metrics.max_abs_error[i]),
-                "rms_effort": np.asarray(res.metrics.rms_effort[i]),
-                "diverged": bool(res.diverged[i]),
-                "diverged_at_s": float(res.diverged_step[i]) * config.dt,
-                "wall_s_batch": wall,
-            })
+    runs = [r for name in config.controllers
+            for r in run_joint_controller(name, config, dtype, file_gains)]
+    return joint_task_result(config, runs, dtype)
+
+
+def joint_task_result(config: JointTaskConfig, runs: list, dtype) -> dict:
+    """``run_joint_task``'s result from the runs of every controller (``run_joint_controller``,
+    in ``config.controllers``' order): the findings measured on them."""
     return {"config": config, "dtype": jnp.dtype(dtype).name, "runs": runs,
             "findings": {m: assess_findings(runs, config, m) for m in ("default", "matched")},
             "backend": jax.default_backend()}
+
+
+def run_joint_controller(name: str, config: JointTaskConfig, dtype, file_gains: dict) -> list:
+    """The runs of controller ``name`` (its members: ``_members``), one vmapped
+    ``closed_loop``; ``file_gains`` the gains file's params (``load_gains``) or ``{}``."""
+    task = TASKS["joint"]
+    dt = jnp.asarray(config.dt, dtype)
+    state0 = State(task.initial_zeta(dtype), jnp.zeros(9, dtype))
+    controller = CONTROLLERS[name]
+    members = _members(name, config, dtype, file_gains)
+    plants = [scenario_plant(m, dtype) for _, m, _ in members]
+    nominals = [nominal_model(p, m) for p, (_, m, _) in zip(plants, members)]
+    start = time.perf_counter()
+    res = jax.vmap(lambda c, n, p: task.run(
+        controller, c, n, p, state0, config.n_steps, dt, decimation=config.decimation))(
+        _stack([c for _, _, c in members]), _stack(nominals), _stack(plants))
+    res = jax.device_get(res)
+    wall = time.perf_counter() - start
+    runs = []
+    for i, (label, mismatch, _) in enumerate(members):
+        runs.append({
+            "label": label,
+            "controller": name,
+            "mismatch": mismatch,
+            "t": np.asarray(res.t[i]),
+            "zeta": np.asarray(res.zeta[i]),
+            "zeta_d": np.asarray(res.zeta_d[i]),
+            "tau": np.asarray(res.tau[i]),
+            "ise": np.asarray(res.metrics.ise[i]),
+            "iae": np.asarray(res.metrics.iae[i]),
+            "max_abs_error": np.asarray(res.metrics.max_abs_error[i]),
+            "rms_effort": np.asarray(res.metrics.rms_effort[i]),
+            "diverged": bool(res.diverged[i]),
+            "diverged_at_s": float(res.diverged_step[i]) * config.dt,
+            "wall_s_batch": wall,
+        })
+    return runs
 
 
 def _run(runs, label, mismatch):

@@ -1,7 +1,13 @@
-"""The run folder of a long job: ``manifest.json`` (what the run is, compared on resume, each
-differing entry named) and its chunk files, each written atomically (temporary file, then
-rename) with the SHA-256 of its arrays inside it, so a truncated or altered chunk is named in a
-``ChunkWarning`` and recomputed. ``jaxuvms.studies.sweep`` describes the promises it keeps.
+"""The run store of every long job: ``manifest.json`` (what the run is, compared on resume,
+each differing entry named, before any compilation) and the saved pieces, each written
+atomically (temporary file, then rename) with the SHA-256 of its arrays inside it, so a
+truncated or altered piece is named in a ``ChunkWarning`` and recomputed.
+
+- ``RunFolder``: a sweep's chunks (``jaxuvms.studies.sweep`` describes the promises it keeps);
+- ``PieceStore``: the named stages of ``jaxuvms reproduce``, each a tree of results;
+- ``save_npz`` / ``checksum_matches``: the state files of a tuning run
+  (``jaxuvms.studies.tuning.state``), which carry their configuration inside and are compared
+  field by field on resume.
 """
 
 from __future__ import annotations
@@ -104,11 +110,7 @@ class RunFolder:
         or absent and its checksum travels with it."""
         with self._lock:
             if not self._written:
-                self.out.mkdir(parents=True, exist_ok=True)
-                info = {"jax": jax.__version__, "backend": jax.default_backend(),
-                        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-                atomic_write_text(self.path, json.dumps({"identity": self.doc, "info": info},
-                                                         indent=2) + "\n")
+                write_manifest(self.path, self.doc)
                 self._written = True
         path = self.chunk_path(controller, c)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -149,6 +151,128 @@ class RunFolder:
     def _bad(path: Path, why: str):
         warnings.warn(f"{path}: {why}; to be recomputed", ChunkWarning, stacklevel=4)
         return None, True
+
+
+def write_manifest(path: Path, identity: dict):
+    """Write ``manifest.json``: ``identity`` (what the run is, compared on resume) and ``info``
+    (JAX's version and backend, the time; not compared), atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    info = {"jax": jax.__version__, "backend": jax.default_backend(),
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    atomic_write_text(path, json.dumps({"identity": identity, "info": info}, indent=2) + "\n")
+
+
+def read_manifest_identity(path: Path) -> dict | None:
+    """The ``identity`` of the manifest at ``path``; None when there is none or it is not valid
+    JSON (a run store then treats the folder as holding no usable run)."""
+    try:
+        return json.loads(path.read_text()).get("identity")
+    except (OSError, ValueError, UnicodeDecodeError, AttributeError):
+        return None
+
+
+class PieceStore:
+    """The run store of a job made of named pieces (``jaxuvms reproduce``'s stages): the
+    folder's ``manifest.json`` and ``pieces/<name>.npz``, each piece any tree of dicts, lists,
+    arrays and JSON scalars (``save_tree``), written atomically with its SHA-256.
+
+    With ``resume``, a folder whose manifest's identity differs from ``doc`` is refused before
+    any work, naming each differing entry; its intact pieces are read back instead of being
+    recomputed, and a damaged one (unreadable, checksum wrong) is named in a ``ChunkWarning``
+    and recomputed. Without ``resume`` the job starts over: the old pieces are removed when
+    the first new one is saved. The manifest is written before the first piece.
+    """
+
+    def __init__(self, out: Path, doc: dict, resume: bool):
+        self.out, self.doc, self.resume = Path(out), doc, resume
+        self.path = self.out / "manifest.json"
+        self.pieces = self.out / "pieces"
+        self._written = False
+        if resume and any(self.pieces.glob("*.npz")):
+            old = read_manifest_identity(self.path)
+            if old is None:
+                raise ValueError(f"resume: {self.out} holds pieces but no readable "
+                                 "manifest.json, so what they are cannot be told: run without "
+                                 "--resume or choose another folder")
+            diffs = manifest_differences(old, normalised(doc))
+            if diffs:
+                raise ValueError(f"resume: {self.out} holds a different run; differing "
+                                 "entries: " + "; ".join(diffs))
+            self._written = True
+
+    def piece_path(self, name: str) -> Path:
+        return self.pieces / f"{name}.npz"
+
+    def load(self, name: str):
+        """The tree saved as piece ``name``; None when absent, not resuming, or damaged (named
+        in a ``ChunkWarning``: to be recomputed)."""
+        path = self.piece_path(name)
+        if not (self.resume and path.exists()):
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except _UNREADABLE as exc:
+            return RunFolder._bad(path, f"unreadable ({type(exc).__name__}: {exc})")[0]
+        if checksum_matches(arrays) is not True:
+            return RunFolder._bad(path, "its SHA-256 checksum is missing or does not match "
+                                        "its contents")[0]
+        return load_tree(arrays)
+
+    def save(self, name: str, tree):
+        """Save piece ``name`` (after the manifest; the first of a fresh run removes the old
+        pieces)."""
+        if not self._written:
+            if self.pieces.exists():
+                for old in self.pieces.glob("*.npz"):
+                    old.unlink()
+            write_manifest(self.path, self.doc)
+            self._written = True
+        self.pieces.mkdir(parents=True, exist_ok=True)
+        save_npz(self.piece_path(name), tree_arrays(tree))
+
+
+_ARRAY = "__array__"
+
+
+def tree_arrays(tree) -> dict:
+    """``tree`` (dicts with string keys, lists, tuples (read back as lists), NumPy or JAX
+    arrays, JSON scalars) as NPZ arrays: ``tree`` (its JSON, each array replaced by
+    ``{"__array__": key}``) and the arrays ``a0, a1, ...``, so ``load_tree`` gives back every
+    array with its dtype and every float bit for bit."""
+    arrays = {}
+
+    def encode(x):
+        if isinstance(x, dict):
+            if not all(isinstance(k, str) for k in x):
+                raise TypeError(f"tree: dict keys must be strings, got {list(x)!r}")
+            return {k: encode(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [encode(v) for v in x]
+        if x is None or isinstance(x, (bool, int, float, str)):
+            return x
+        if isinstance(x, np.generic) and x.ndim == 0 and x.dtype.kind in "biuf":
+            return x.item()
+        key = f"a{len(arrays)}"
+        arrays[key] = np.asarray(x)
+        return {_ARRAY: key}
+
+    doc = encode(tree)
+    return {"tree": np.asarray(json.dumps(doc)), **arrays}
+
+
+def load_tree(arrays: dict):
+    """The tree ``tree_arrays`` stored in ``arrays``."""
+    def decode(x):
+        if isinstance(x, dict):
+            if set(x) == {_ARRAY}:
+                return arrays[x[_ARRAY]]
+            return {k: decode(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [decode(v) for v in x]
+        return x
+
+    return decode(json.loads(str(arrays["tree"])))
 
 
 def save_npz(path: Path, arrays: dict):

@@ -122,21 +122,26 @@ def _host_runs(res, task, label, mismatches, wall, dt):
     return runs
 
 
-def run_triangle_task(config: TasksConfig, dtype=jnp.float64) -> list:
-    """Every mapping on the triangle task, each vmapped over ``config.mismatches``."""
+def run_triangle_mapping(label: str, config: TasksConfig, dtype=jnp.float64) -> list:
+    """The triangle task for one mapping (``TRIANGLE_CONTROLLERS[label]``), vmapped over
+    ``config.mismatches``."""
+    controller = TRIANGLE_CONTROLLERS[label]
     dt = jnp.asarray(config.dt, dtype)
     state0 = State(TASKS["triangle"].initial_zeta(dtype), jnp.zeros(9, dtype))
     plants, nominals = _models(config.mismatches, dtype)
-    runs = []
-    for label, controller in TRIANGLE_CONTROLLERS.items():
-        params = controller.default_params(dtype)
-        start = time.perf_counter()
-        res = jax.vmap(lambda n, p: TASKS["triangle"].run(
-            controller, params, n, p, state0, config.n_steps, dt,
-            decimation=config.decimation))(nominals, plants)
-        runs += _host_runs(res, "triangle", label, config.mismatches,
-                           time.perf_counter() - start, config.dt)
-    return runs
+    params = controller.default_params(dtype)
+    start = time.perf_counter()
+    res = jax.vmap(lambda n, p: TASKS["triangle"].run(
+        controller, params, n, p, state0, config.n_steps, dt,
+        decimation=config.decimation))(nominals, plants)
+    return _host_runs(res, "triangle", label, config.mismatches,
+                      time.perf_counter() - start, config.dt)
+
+
+def run_triangle_task(config: TasksConfig, dtype=jnp.float64) -> list:
+    """Every mapping on the triangle task (``run_triangle_mapping``)."""
+    return [r for label in TRIANGLE_CONTROLLERS
+            for r in run_triangle_mapping(label, config, dtype)]
 
 
 def run_force_task(config: TasksConfig, dtype=jnp.float64) -> list:
@@ -156,7 +161,13 @@ def run_force_task(config: TasksConfig, dtype=jnp.float64) -> list:
 def run_tasks(config: TasksConfig = TasksConfig(), dtype=jnp.float64) -> dict:
     """Both tasks, their metrics and the assessment of issue 4's criteria (host results)."""
     config.validate()
-    runs = run_triangle_task(config, dtype) + run_force_task(config, dtype)
+    return tasks_result(config, run_triangle_task(config, dtype) + run_force_task(config, dtype),
+                        dtype)
+
+
+def tasks_result(config: TasksConfig, runs: list, dtype) -> dict:
+    """``run_tasks``' result from the runs of both tasks (triangle mappings, then force): the
+    assessment measured on them."""
     return {"config": config, "dtype": jnp.dtype(dtype).name, "runs": runs,
             "assessment": {m: assess(runs, m) for m in config.mismatches},
             "backend": jax.default_backend()}
