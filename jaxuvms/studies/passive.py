@@ -138,6 +138,44 @@ def _timing(config: PassiveConfig, nominal_seconds: float, ensemble_seconds: flo
     }
 
 
+def _outcome(config: PassiveConfig, nominal_run, ens, zeta0, names, energy, floating: bool,
+             end_effector: dict | None = None, per_coordinate: bool = False) -> tuple[dict, dict]:
+    """The summary's ``nominal`` and ``ensemble`` entries, the seed's and any model's: the final
+    coordinates ``names``, the sink (z, m) and downstream drift (x, m) from ``zeta0`` (None for
+    a fixed base, ``floating`` False), ``end_effector`` (the seed's; left out when None), the
+    largest kinetic energy ``energy`` (J), and the ensemble's statistics over the members that
+    did not diverge (also every final coordinate's with ``per_coordinate``)."""
+    final = np.asarray(nominal_run.final.zeta)
+    ens_final = np.asarray(ens.final.zeta)
+    finite = ~np.asarray(ens.diverged)
+
+    def stat(values):
+        return ensemble_stats(values, finite) if floating else None
+
+    nominal = {
+        "final_zeta": dict(zip(names, final.tolist())),
+        "sink_m": float(final[2] - zeta0[2]) if floating else None,
+        "downstream_drift_m": float(final[0]) if floating else None,
+        **(end_effector or {}),
+        "max_kinetic_energy_J": float(energy.max()),
+        "diverged": bool(nominal_run.diverged),
+    }
+    ensemble = {
+        "members": config.members,
+        "perturbed_fields": list(ENSEMBLE_FIELDS),
+        "spread": config.spread,
+        "seed": config.seed,
+        "diverged": int((~finite).sum()),
+        "sink_m": stat(ens_final[:, 2] - float(zeta0[2])),
+        "downstream_drift_m": stat(ens_final[:, 0]),
+        "final_roll_rad": stat(ens_final[:, 3]),
+    }
+    if per_coordinate:
+        ensemble["final_zeta"] = {c: ensemble_stats(ens_final[:, k], finite)
+                                  for k, c in enumerate(names)}
+    return nominal, ensemble
+
+
 def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -> dict:
     """Run the nominal and ensemble rollouts; return arrays and a JSON-ready summary.
 
@@ -166,9 +204,10 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -
     ee = jax.vmap(lambda z: end_effector_position(nominal, z))(nominal_run.zeta)
     energy = jax.vmap(lambda z, x: kinetic_energy(nominal, z, x))(nominal_run.zeta,
                                                                  nominal_run.xi)
-    final = np.asarray(nominal_run.final.zeta)
-    ens_final = np.asarray(ens.final.zeta)
-    finite = ~np.asarray(ens.diverged)
+    nominal_summary, ensemble_summary = _outcome(
+        config, nominal_run, ens, zeta0, COORDINATES, energy, True,
+        {"end_effector_start_m": np.asarray(end_effector_position(nominal, zeta0)).tolist(),
+         "end_effector_final_m": np.asarray(ee[-1]).tolist()})
 
     net_weight = float(jnp.sum(nominal.mass - nominal.rho * nominal.volume) * nominal.gravity)
     summary = {
@@ -178,25 +217,8 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -
                    "sample_rate": 1.0 / (dec * dt),
                    "dtype": str(jnp.dtype(dtype)), "integrator": "rk4"},
         "net_weight_N": net_weight,
-        "nominal": {
-            "final_zeta": dict(zip(COORDINATES, final.tolist())),
-            "sink_m": float(final[2] - zeta0[2]),
-            "downstream_drift_m": float(final[0]),
-            "end_effector_start_m": np.asarray(end_effector_position(nominal, zeta0)).tolist(),
-            "end_effector_final_m": np.asarray(ee[-1]).tolist(),
-            "max_kinetic_energy_J": float(energy.max()),
-            "diverged": bool(nominal_run.diverged),
-        },
-        "ensemble": {
-            "members": config.members,
-            "perturbed_fields": list(ENSEMBLE_FIELDS),
-            "spread": config.spread,
-            "seed": config.seed,
-            "diverged": int((~finite).sum()),
-            "sink_m": ensemble_stats(ens_final[:, 2] - float(zeta0[2]), finite),
-            "downstream_drift_m": ensemble_stats(ens_final[:, 0], finite),
-            "final_roll_rad": ensemble_stats(ens_final[:, 3], finite),
-        },
+        "nominal": nominal_summary,
+        "ensemble": ensemble_summary,
         "timing": _timing(config, nominal_seconds, ensemble_seconds),
     }
     return {
@@ -231,10 +253,8 @@ def _run_model(config: PassiveConfig, model: Model) -> dict:
     floating = structure.base == "floating"
     energy = jax.vmap(lambda z, x: chain.kinetic_energy(Model(structure, nominal), z, x))(
         nominal_run.zeta, nominal_run.xi)
-    final = np.asarray(nominal_run.final.zeta)
-    ens_final = np.asarray(ens.final.zeta)
-    finite = ~np.asarray(ens.diverged)
-    base_stat = lambda k: ensemble_stats(ens_final[:, k], finite) if floating else None
+    nominal_summary, ensemble_summary = _outcome(config, nominal_run, ens, zeta0, names, energy,
+                                                 floating, per_coordinate=True)
 
     net_weight = float(jnp.sum(nominal.mass - nominal.rho * nominal.volume) * nominal.gravity)
     summary = {
@@ -246,25 +266,8 @@ def _run_model(config: PassiveConfig, model: Model) -> dict:
                    "n_steps": n, "decimation": dec, "sample_rate": 1.0 / (dec * dt),
                    "dtype": str(jnp.dtype(dtype)), "integrator": "rk4"},
         "net_weight_N": net_weight,
-        "nominal": {
-            "final_zeta": dict(zip(names, final.tolist())),
-            "sink_m": float(final[2]) if floating else None,
-            "downstream_drift_m": float(final[0]) if floating else None,
-            "max_kinetic_energy_J": float(energy.max()),
-            "diverged": bool(nominal_run.diverged),
-        },
-        "ensemble": {
-            "members": config.members,
-            "perturbed_fields": list(ENSEMBLE_FIELDS),
-            "spread": config.spread,
-            "seed": config.seed,
-            "diverged": int((~finite).sum()),
-            "sink_m": base_stat(2),
-            "downstream_drift_m": base_stat(0),
-            "final_roll_rad": base_stat(3),
-            "final_zeta": {c: ensemble_stats(ens_final[:, k], finite)
-                           for k, c in enumerate(names)},
-        },
+        "nominal": nominal_summary,
+        "ensemble": ensemble_summary,
         "timing": _timing(config, nominal_seconds, ensemble_seconds),
     }
     return {
