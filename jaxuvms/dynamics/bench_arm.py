@@ -1,4 +1,4 @@
-"""The four-joint AX-12A bench arm of Chapter 5: rigid-body model (5.1) and the servo model.
+"""The four-joint AX-12A bench arm of Chapter 5: its geometry, the servo model, and (5.1) on it.
 
 Geometry (Fig. 5.4 is missing from the text; this is the reading adopted here). A z-up frame
 (unlike the marine NED of the UVMS) with gravity along -z. Joint 1 rotates about the vertical
@@ -13,9 +13,11 @@ angle zero the arm points straight up; a positive q2..q4 tilts the distal links 
 positive q_i, as ``G = dV/dq``). Joint 1 carries no gravity load.
 
 Dynamics (5.1) without external force: ``M(q) ddq + C(q, dq) dq + G(q) + f_fric = tau``, with
-M, C dq and G from the Lagrangian of the bodies above (C dq = Mdot dq - d(1/2 dq^T M dq)/dq),
+M, C dq and G of the bodies above computed by the generic rigid-body dynamics
+``dynamics.chain`` on ``arm_model(params)`` (the built-in model ``ax12-bench`` with these
+parameters' numbers: one rigid-body implementation for every model), and
 ``f_fric = f_s tanh(dq / v_s) + b dq`` (Coulomb smoothed with an explicit width so gradients
-exist, plus viscous).
+exist, plus viscous). The servo model below drives it.
 
 AX-12A servo (Sec. 5.1, SPEC section 7, ``shared/reference/dynamixel.md``). Positions are 10
 bit over 300 deg (``RAD_PER_COUNT``), 0 rad at 512 counts, counts grow counter-clockwise = +q.
@@ -43,6 +45,7 @@ values are exact integers, gradients pass as if the rounding were the identity.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -51,7 +54,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.dynamics import chain, model_io
+from jaxuvms.dynamics.model import Model
 from jaxuvms.dynamics.params import concrete_fields, float_dtype
+from jaxuvms.dynamics.spatial import rot_y
 
 N_JOINTS = 4
 POSITION_MAX_COUNTS = 1023
@@ -274,6 +280,40 @@ def quantise_fraction(fraction):
 
 # --- rigid-body model (5.1) ------------------------------------------------------------------
 
+@functools.lru_cache(maxsize=None)
+def _bench_file(dtype_name: str) -> Model:
+    """The built-in model ``ax12-bench`` in ``dtype_name``, read once per dtype (concrete also
+    when first asked for inside a trace)."""
+    with jax.ensure_compile_time_eval():
+        return model_io.load("ax12-bench", dtype=jnp.dtype(dtype_name))
+
+
+def arm_model(params: BenchParams) -> Model:
+    """The arm as a ``Model`` of ``dynamics.chain``: the structure of the built-in
+    ``ax12-bench`` (fixed NED base, joint 1's frame turned by ``Rx(pi)`` so that the links are
+    z up) with the rigid-body numbers of ``params``: link masses, centres ``link_com`` and
+    inertias ``diag(link_inertia)`` (link frames), joints 2-4 at ``link_length`` along the
+    previous link's z, turned by ``Ry(zero_offset)``, the tool point at the end of link 4 and
+    ``gravity``. Traceable: ``params`` may be traced (jit, vmap, grad through it).
+    ``zero_offset[0]``, a yaw about the vertical, changes nothing (as in ``pitch_angles``)."""
+    base = _bench_file(jnp.dtype(params.link_mass.dtype).name)
+    p = base.params
+    zero = jnp.zeros_like(params.link_mass)
+
+    def along_z(length):
+        return jnp.stack([zero, zero, length], -1)
+
+    return Model(base.structure, p.replace(
+        mass=p.mass.at[1:].set(params.link_mass),
+        com=p.com.at[1:].set(along_z(params.link_com)),
+        inertia=p.inertia.at[1:].set(jax.vmap(jnp.diag)(params.link_inertia)),
+        joint_position=p.joint_position.at[1:].set(along_z(params.link_length)[:-1]),
+        joint_rotation=p.joint_rotation.at[1:].set(rot_y(params.zero_offset[1:])),
+        tool_position=along_z(params.link_length)[-1],
+        gravity=params.gravity,
+    ))
+
+
 def _rz(a):
     c, s = jnp.cos(a), jnp.sin(a)
     o, z = jnp.ones_like(a), jnp.zeros_like(a)
@@ -333,22 +373,11 @@ def jacobians(params: BenchParams, q):
     return jnp.swapaxes(jv, 1, 2), jnp.swapaxes(jw, 1, 2)
 
 
-def _kinematics(params: BenchParams, q):
-    """Jacobians ``Jv``, ``Jw`` (4, 3, 4) and world-frame centroidal inertias (4, 3, 3)."""
-    jv, jw = jacobians(params, q)
-    rots = link_frames(params, q)[0]
-    return jv, jw, jnp.einsum("iab,ib,icb->iac", rots, params.link_inertia, rots)
-
-
-def _mass_matrix_from(params: BenchParams, jv, jw, inertia):
-    m = (jnp.einsum("i,iaj,iak->jk", params.link_mass, jv, jv)
-         + jnp.einsum("iaj,iab,ibk->jk", jw, inertia, jw))
-    return 0.5 * (m + m.T)
-
-
 def mass_matrix(params: BenchParams, q):
-    """``M(q)`` (4, 4) of (5.1): ``sum_i m_i Jv_i^T Jv_i + Jw_i^T R_i I_i R_i^T Jw_i``."""
-    return _mass_matrix_from(params, *_kinematics(params, q))
+    """``M(q)`` (4, 4) of (5.1), kg m^2: ``dynamics.chain.mass_matrix`` (CRBA) of
+    ``arm_model(params)``; equal to ``sum_i m_i Jv_i^T Jv_i + Jw_i^T R_i I_i R_i^T Jw_i`` of the
+    Jacobians above (tests/dynamics/test_bench_arm_chain.py)."""
+    return chain.mass_matrix(arm_model(params), q)
 
 
 def potential_energy(params: BenchParams, q):
@@ -356,28 +385,22 @@ def potential_energy(params: BenchParams, q):
     return params.gravity * jnp.sum(params.link_mass * link_frames(params, q)[1][:, 2])
 
 
+def _bias(params: BenchParams, q, dq):
+    """``C(q, dq) dq + G(q)`` (4,) of (5.1): ``dynamics.chain.bias_forces`` (RNEA at zero
+    acceleration; in air the chain's damping, buoyancy and current terms are zero)."""
+    return chain.bias_forces(arm_model(params), q, dq)
+
+
 def gravity_torque(params: BenchParams, q):
-    """``G(q) = dV/dq = g sum_i m_i (Jv_i)_z`` (4,) of (5.1)."""
-    jv, _ = jacobians(params, q)
-    return params.gravity * jnp.einsum("i,ij->j", params.link_mass, jv[:, 2, :])
+    """``G(q) = dV/dq`` (4,) N m of (5.1): the bias forces at rest."""
+    return _bias(params, q, jnp.zeros_like(q))
 
 
 def dynamics_terms(params: BenchParams, q, dq):
-    """``M(q)``, ``C(q, dq) dq`` and ``G(q)`` of (5.1) from one pass over the kinematics.
-
-    ``C dq`` in the projected Newton-Euler (Kane) form:
-    ``sum_i m_i Jv_i^T (Jv_i_dot dq) + Jw_i^T (I_i (Jw_i_dot dq) + w_i x I_i w_i)``, with the
-    time derivatives of the Jacobians from one forward-mode derivative along ``dq``.
-    """
-    (jv, jw, inertia), (jv_dot, jw_dot, _) = jax.jvp(
-        lambda x: _kinematics(params, x), (q,), (dq,))
-    omega, acc, alpha = jw @ dq, jv_dot @ dq, jw_dot @ dq
-    moment = (jnp.einsum("iab,ib->ia", inertia, alpha)
-              + jnp.cross(omega, jnp.einsum("iab,ib->ia", inertia, omega)))
-    coriolis = (jnp.einsum("i,iaj,ia->j", params.link_mass, jv, acc)
-                + jnp.einsum("iaj,ia->j", jw, moment))
-    gravity = params.gravity * jnp.einsum("i,ij->j", params.link_mass, jv[:, 2, :])
-    return _mass_matrix_from(params, jv, jw, inertia), coriolis, gravity
+    """``M(q)``, ``C(q, dq) dq`` and ``G(q)`` of (5.1) on ``dynamics.chain``: ``C dq`` is the
+    bias forces at ``dq`` less those at rest."""
+    gravity = gravity_torque(params, q)
+    return mass_matrix(params, q), _bias(params, q, dq) - gravity, gravity
 
 
 def coriolis_torque(params: BenchParams, q, dq):
@@ -385,58 +408,10 @@ def coriolis_torque(params: BenchParams, q, dq):
     return dynamics_terms(params, q, dq)[1]
 
 
-def _running_sum(x):
-    """``cumsum`` of a short vector written out as sums of slices, which XLA fuses with the
-    element-wise work around it (``cumsum`` lowers to a separate reduce-window kernel)."""
-    sums = [x[0]]
-    for j in range(1, x.shape[0]):
-        sums.append(sums[-1] + x[j])
-    return jnp.stack(sums)
-
-
 def inverse_dynamics(params: BenchParams, q, dq, ddq):
-    """``M(q) ddq + C(q, dq) dq + G(q)`` (4,) of (5.1), the terms of ``dynamics_terms`` written
-    out for this geometry: three sines and cosines and element-wise products and sums of
-    3-vectors and one 3x3 matrix (no Jacobians, no derivative pass), for the torque law's
-    per-sample step: XLA fuses it into a few kernels.
-
-    Links 2-4 form a planar chain in the arm's vertical plane, with pitch angles
-    ``phi = cumsum(q_2..4 + zero_offset_2..4)`` (``d phi / dt = S dq_2..4``, ``S`` the 3x3
-    lower-triangular ones); link 1 stands on the yaw axis. The centre of mass of link i lies at
-    radius ``r_i = sum_a lever_ia sin phi_a`` and height ``sum_a lever_ia cos phi_a`` above
-    joint 2, ``lever_ia = L_a`` (a < i), ``l_a`` (a = i), 0 (a > i). So
-    ``K = sum_i m_i lever_i lever_i^T`` has ``K_aa = m_a l_a^2 + L_a^2 T_a`` and
-    ``K_ab = L_a (m_b l_b + L_b T_b)`` (a < b), ``T_a`` the mass beyond link a. With
-    ``s, c = sin, cos phi`` the body rates are ``(-s dq_1, dphi, c dq_1)`` in the link frames and
-
-    * ``T = 1/2 Y dq_1^2 + 1/2 dphi^T D dphi``, ``D = K cos(phi_a - phi_b) + diag(Iyy)``,
-      ``Y = s^T K s + sum_a (Ixx_a s_a^2 + Izz_a c_a^2) + Izz_1``: ``M = diag(Y, S^T D S)``;
-    * ``C dq = (dq_1 Y' . dphi, S^T (K sin(phi_a - phi_b) dphi^2 - 1/2 dq_1^2 Y'))`` with
-      ``Y' = dY / dphi = 2 c (K s) + 2 (Ixx - Izz) s c``;
-    * ``V = g beta . c + const``, ``beta_a = m_a l_a + L_a T_a``: ``G = (0, -g S^T (beta s))``;
-
-    and ``cos(phi_a - phi_b) = c_a c_b + s_a s_b``, ``sin(phi_a - phi_b) = s_a c_b - c_a s_b``
-    turn every product with ``D`` into products with ``K``.
-    """
-    mass, length, com = params.link_mass[1:], params.link_length[1:], params.link_com[1:]
-    ixx, iyy, izz = (params.link_inertia[1:, k] for k in range(3))
-    tail = _running_sum(mass[::-1])[::-1] - mass
-    beta = mass * com + length * tail
-    index = jnp.arange(N_JOINTS - 1)
-    upper = jnp.where(index[:, None] < index[None, :], jnp.outer(length, beta), 0.0)
-    k = upper + upper.T + jnp.diag(mass * com**2 + length**2 * tail)
-    phi = _running_sum(q[1:] + params.zero_offset[1:])
-    s, c = jnp.sin(phi), jnp.cos(phi)
-    dphi, w = _running_sum(dq[1:]), _running_sum(ddq[1:])
-    vectors = jnp.stack([s, c * w, s * w, c * dphi**2, s * dphi**2])
-    ks, kcw, ksw, kcv, ksv = jnp.sum(k * vectors[:, None, :], axis=-1)
-    yaw = s @ ks + jnp.sum(ixx * s**2 + izz * c**2) + params.link_inertia[0, 2]
-    d_yaw = 2.0 * c * ks + 2.0 * (ixx - izz) * s * c
-    pitch = (c * kcw + s * ksw + iyy * w  # D S ddq
-             + s * kcv - c * ksv - 0.5 * dq[0] ** 2 * d_yaw  # C dq in the pitch angles
-             - params.gravity * beta * s)  # dV / dphi
-    yaw_torque = yaw * ddq[0] + dq[0] * (d_yaw @ dphi)
-    return jnp.concatenate([yaw_torque[None], _running_sum(pitch[::-1])[::-1]])  # S^T pitch
+    """``M(q) ddq + C(q, dq) dq + G(q)`` (4,) N m of (5.1): ``dynamics.chain.inverse_dynamics``
+    (one RNEA pass) of ``arm_model(params)``."""
+    return chain.inverse_dynamics(arm_model(params), q, dq, ddq)
 
 
 def friction_torque(params: BenchParams, dq):
@@ -517,8 +492,9 @@ def _substep(params: BenchParams, state: BenchState, servo_input: ServoInput, h)
     coulomb = f_s * jnp.tanh(dq / v_s)
     coulomb_slope = f_s / v_s * (1.0 - jnp.tanh(dq / v_s) ** 2)
     damping = drive_damping + params.viscous_friction + coulomb_slope
-    m, coriolis, gravity = dynamics_terms(params, q, dq)
-    explicit = drive - gravity - coriolis - coulomb + coulomb_slope * dq
+    model = arm_model(params)
+    m, bias = chain.mass_matrix(model, q), chain.bias_forces(model, q, dq)  # M, C dq + G (5.1)
+    explicit = drive - bias - coulomb + coulomb_slope * dq
     # (M + h B) dq+ = M dq + h (tau_explicit): damping B dq+ taken at the new velocity.
     dq_next = jnp.linalg.solve(m + h * jnp.diag(damping), m @ dq + h * explicit)
     return BenchState(q + h * dq_next, dq_next)

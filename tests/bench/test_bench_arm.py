@@ -281,9 +281,10 @@ def _inverse_dynamics_and_reference(params, q, dq, ddq):
     return ba.inverse_dynamics(params, q, dq, ddq), m @ ddq + coriolis + gravity, mass_columns, m
 
 
-def test_closed_form_inverse_dynamics_equals_the_jacobian_model(params, rng):
-    """``inverse_dynamics`` (written out for this geometry) against M ddq + C dq + G of
-    ``dynamics_terms``, on the seed arm and on one with offsets and other masses/inertias."""
+def test_inverse_dynamics_equals_mass_matrix_and_bias(params, rng):
+    """``inverse_dynamics`` (the chain's RNEA with the acceleration) against M ddq + C dq + G of
+    ``dynamics_terms`` (CRBA and the bias at zero acceleration), on the seed arm and on one with
+    offsets and other masses/inertias."""
     other = ba.updated(params, zero_offset=[0.3, -0.2, 0.4, 0.1],
                        link_mass=[0.07, 0.05, 0.04, 0.02],
                        link_inertia=rng.uniform(1e-6, 3e-5, (4, 3)))
