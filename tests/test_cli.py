@@ -76,8 +76,9 @@ def no_work(monkeypatch):
     def reached(*args, **kwargs):
         raise AssertionError("the work started")
 
-    for module, name in ((simulate_command, "run_passive"), (reproduce, "run_joint_task"),
-                         (reproduce, "run_tasks"), (reproduce, "run_bench")):
+    for module, name in ((simulate_command, "run_passive"), (reproduce, "run_joint_controller"),
+                         (reproduce, "run_triangle_mapping"), (reproduce, "run_force_task"),
+                         (reproduce, "run_bench")):
         monkeypatch.setattr(module, name, reached)
 
 

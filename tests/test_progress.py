@@ -46,10 +46,15 @@ def test_a_resumed_phase_says_so_and_estimates_from_its_own_steps_only():
 def test_a_compilation_reports_its_seconds():
     progress.set_mode("log")
     out = io.StringIO()
-    with progress.Phase("sweep DL", stream=out, compiling=True):
+    with progress.Phase("sweep DL", stream=out, busy=("compiling", "compiled in")):
         pass
-    assert out.getvalue().splitlines()[0] == "sweep DL: compiling"
-    assert out.getvalue().splitlines()[1].startswith("sweep DL: compiled in ")
+    with progress.Phase("simulate ensemble", stream=out, busy=("running 8 members", "ran in")):
+        pass
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "sweep DL: compiling"
+    assert lines[1].startswith("sweep DL: compiled in ") and lines[1].endswith(" s")
+    assert lines[2:3] == ["simulate ensemble: running 8 members"]
+    assert lines[3].startswith("simulate ensemble: ran in ")
 
 
 def test_off_and_disabled_print_nothing():
@@ -74,7 +79,7 @@ def test_the_bar_draws_with_tqdm_and_notes_keep_it_intact():
     text = out.getvalue()
     assert "tune NN adam" in text and "1/3" in text and "loss 0.5" in text
     assert "measured" in text
-    with progress.Phase("sweep DL", stream=out, compiling=True):
+    with progress.Phase("sweep DL", stream=out, busy=("compiling", "compiled in")):
         pass
     assert "sweep DL: compiled in" in out.getvalue()
 

@@ -37,6 +37,7 @@ from jaxuvms.dynamics import (
 )
 from jaxuvms.studies.constants import COORDINATE_UNITS, COORDINATES
 from jaxuvms.studies.models import coordinates, model_digest
+from jaxuvms.studies.progress import busy, compiling
 from jaxuvms.studies.sampled import SampledRun
 
 # fields perturbed in the ensemble, each scaled by U(1 - spread, 1 + spread)
@@ -117,15 +118,20 @@ def ensemble_stats(values, kept) -> dict | None:
             "p95": float(np.percentile(v, 95)), "min": float(v.min()), "max": float(v.max())}
 
 
-def _timed_runs(run_one, nominal, batch):
+def _timed_runs(run_one, nominal, batch, progress: bool = True):
     """``run_one(nominal)`` (compile included in its time) and the jitted ``vmap`` of
-    ``run_one`` over ``batch`` (compiled first, timed alone)."""
+    ``run_one`` over ``batch`` (compiled first, timed alone), each phase shown
+    (``jaxuvms.studies.progress``) unless ``progress`` is False."""
     t0 = time.perf_counter()
-    nominal_run = jax.block_until_ready(run_one(nominal))
+    with busy("simulate nominal", "compiling and running", "done in", progress):
+        nominal_run = jax.block_until_ready(run_one(nominal))
     nominal_seconds = time.perf_counter() - t0
-    compiled = jax.jit(jax.vmap(run_one)).lower(batch).compile()
+    with compiling("simulate ensemble", progress):
+        compiled = jax.jit(jax.vmap(run_one)).lower(batch).compile()
+    members = jax.tree_util.tree_leaves(batch)[0].shape[0]
     t0 = time.perf_counter()
-    ens = jax.block_until_ready(compiled(batch))
+    with busy("simulate ensemble", f"running {members} members", "ran in", progress):
+        ens = jax.block_until_ready(compiled(batch))
     return nominal_run, ens, nominal_seconds, time.perf_counter() - t0
 
 
@@ -176,7 +182,8 @@ def _outcome(config: PassiveConfig, nominal_run, ens, zeta0, names, energy, floa
     return nominal, ensemble
 
 
-def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -> dict:
+def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None,
+                progress: bool = True) -> dict:
     """Run the nominal and ensemble rollouts; return arrays and a JSON-ready summary.
 
     ``model`` None is the seed on its fast path (``dtype`` its precision); otherwise ``model``
@@ -185,10 +192,11 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -
     (``rollout`` flags and freezes them) are counted and left out of the ensemble statistics,
     which are None when every member diverged; the summary's ``sample_rate`` is the rate of the
     stored samples (every step when ``dt`` is longer than ``1 / config.sample_rate``). The
-    result's ``coordinates`` and ``units`` name the columns of ``zeta``."""
+    result's ``coordinates`` and ``units`` name the columns of ``zeta``. ``progress``: show
+    the compilations and runs (``jaxuvms.studies.progress``)."""
     config.validate()
     if model is not None:
-        return _run_model(config, model)
+        return _run_model(config, model, progress)
     nominal = updated(seed_uvms(dtype=dtype), current=list(config.current))
     dtype = nominal.mass.dtype
     zeta0 = jnp.zeros(9, dtype).at[6:].set(jnp.deg2rad(jnp.asarray(config.arm_deg, dtype)))
@@ -198,7 +206,7 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -
 
     batch = ensemble_parameters(nominal, config.members, config.spread, config.seed)
     nominal_run, ens, nominal_seconds, ensemble_seconds = _timed_runs(
-        lambda p: rollout(p, start, tau, n, dt, decimation=dec), nominal, batch)
+        lambda p: rollout(p, start, tau, n, dt, decimation=dec), nominal, batch, progress)
 
     times = (np.arange(n // dec) + 1) * dec * dt
     ee = jax.vmap(lambda z: end_effector_position(nominal, z))(nominal_run.zeta)
@@ -234,7 +242,7 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None) -
     }
 
 
-def _run_model(config: PassiveConfig, model: Model) -> dict:
+def _run_model(config: PassiveConfig, model: Model, progress: bool = True) -> dict:
     """``run_passive`` on any ``Model`` (``dynamics.chain``); see ``run_passive``."""
     structure = model.structure
     nominal = model.params.replace(
@@ -247,7 +255,7 @@ def _run_model(config: PassiveConfig, model: Model) -> dict:
     batch = ensemble_parameters(nominal, config.members, config.spread, config.seed)
     nominal_run, ens, nominal_seconds, ensemble_seconds = _timed_runs(
         lambda p: chain.rollout(Model(structure, p), start, zeta0, n, dt, decimation=dec),
-        nominal, batch)
+        nominal, batch, progress)
 
     names, units = coordinates(structure)
     floating = structure.base == "floating"

@@ -2,8 +2,9 @@
 
 A study opens a ``Phase`` for each long thing it does: ``phase(label, total, unit)`` for a
 countable one (a sweep's chunks, a tuning run's iterations, the stages of ``reproduce``), with
-its rate and ETA, and ``compiling(label)`` around an XLA compilation (its length is not known
-ahead: the elapsed time is shown). How it is shown is the *mode*:
+its rate and ETA, ``compiling(label)`` around an XLA compilation and ``busy(label, doing,
+done)`` around any other single long call (their length is not known ahead: the elapsed time
+is shown). How it is shown is the *mode*:
 
 - ``bar``: a tqdm bar on stderr, with ETA (tqdm is the ``progress`` extra:
   ``pip install jaxuvms[progress]``); a compilation's bar counts its seconds;
@@ -70,32 +71,35 @@ class Phase:
     ``initial`` of them already done (a resumed run). Use it as a context manager; call
     ``update(n, info)`` after each step (``info``: a short status, e.g. the current loss).
 
+    ``busy``: ``(doing, done)`` for one long call of unknown length (a compilation:
+    ``("compiling", "compiled in")``), shown with its elapsed time, then its seconds.
     ``enabled`` False (a study's ``log=False``) shows nothing, whatever the mode.
     """
 
     def __init__(self, label: str, total: int | None = None, unit: str = "steps",
-                 initial: int = 0, enabled: bool = True, stream=None, compiling: bool = False):
+                 initial: int = 0, enabled: bool = True, stream=None,
+                 busy: tuple[str, str] | None = None):
         self.label, self.total, self.unit = label, total, unit
         self.done = self.initial = initial
         self.stream = sys.stderr if stream is None else stream
         self.mode = resolved_mode(self.stream) if enabled else "off"
-        self.compiling = compiling
+        self.busy = busy
         self.start = time.perf_counter()
         self._bar = self._ticker = None
         self._stop = threading.Event()
         self._closed = False
         if self.mode == "bar":
             self._open_bar()
-        elif self.mode == "log" and compiling:
-            self._line(f"{label}: compiling")
+        elif self.mode == "log" and busy:
+            self._line(f"{label}: {busy[0]}")
         elif self.mode == "log" and initial:
             of = "" if total is None else f"/{total}"
             self._line(f"{label}: {initial}{of} {unit} done before (resumed)")
 
     def _open_bar(self):
         tqdm = _tqdm()
-        if self.compiling:
-            self._bar = tqdm(desc=f"{self.label}: compiling", file=self.stream,
+        if self.busy:
+            self._bar = tqdm(desc=f"{self.label}: {self.busy[0]}", file=self.stream,
                              bar_format="{desc} {elapsed}", leave=True)
             self._ticker = threading.Thread(target=self._tick, daemon=True)
             self._ticker.start()
@@ -143,7 +147,7 @@ class Phase:
             self._line(text + (f", {info}" if info else ""))
 
     def close(self, info: str = ""):
-        """End the phase (a compilation reports its seconds); once, later calls do nothing."""
+        """End the phase (a busy one reports its seconds); once, later calls do nothing."""
         if self._closed:
             return
         self._closed = True
@@ -151,13 +155,13 @@ class Phase:
         if self._ticker is not None:
             self._ticker.join()
         if self.mode == "bar":
-            if self.compiling:
-                self._bar.set_description_str(f"{self.label}: compiled in", refresh=False)
+            if self.busy:
+                self._bar.set_description_str(f"{self.label}: {self.busy[1]}", refresh=False)
             if info:
                 self._bar.set_postfix_str(info, refresh=False)
             self._bar.close()
-        elif self.mode == "log" and self.compiling:
-            self._line(f"{self.label}: compiled in {self.elapsed:.1f} s"
+        elif self.mode == "log" and self.busy:
+            self._line(f"{self.label}: {self.busy[1]} {self.elapsed:.1f} s"
                        + (f", {info}" if info else ""))
 
     def __enter__(self):
@@ -174,9 +178,15 @@ def phase(label: str, total: int | None = None, unit: str = "steps", initial: in
     return Phase(label, total, unit, initial=initial, enabled=enabled)
 
 
+def busy(label: str, doing: str, done: str, enabled: bool = True) -> Phase:
+    """One long call of unknown length: ``label: doing`` with its elapsed time while it runs,
+    ``label: done <seconds> s`` when it ends."""
+    return Phase(label, enabled=enabled, busy=(doing, done))
+
+
 def compiling(label: str, enabled: bool = True) -> Phase:
     """A compilation: its elapsed time while it runs, its seconds when it ends."""
-    return Phase(label, enabled=enabled, compiling=True)
+    return busy(label, "compiling", "compiled in", enabled)
 
 
 def note(text: str, enabled: bool = True, stream=None) -> None:
