@@ -1,7 +1,9 @@
 """``jaxuvms sweep``: the options, the checks made before any work (config, memory, folder,
 cluster options), the sweep (``jaxuvms.studies.sweep.run_sweep``), its report
 (``jaxuvms.reports.sweep``) and the lines it prints; ``--model NAME|FILE`` sweeps any model
-(``jaxuvms.cli.model``; the joint-space task, ``jaxuvms.studies.sweep``), the seed by default."""
+(``jaxuvms.cli.model``) on any ``--task`` carried over to it (``jaxuvms.studies.models.
+model_task``; a model without an arm is refused for triangle and force, a usage error), with
+``--gains`` a file written for that model (``tune --model``), the seed by default."""
 
 from __future__ import annotations
 
@@ -13,13 +15,14 @@ from pathlib import Path
 
 import jax.numpy as jnp
 
-from jaxuvms.argtypes import check_memory, number, writable_folder
+from jaxuvms.argtypes import UsageError, check_memory, number, writable_folder
 from jaxuvms.cli.cluster import add_cluster_options, cluster_request
 from jaxuvms.cli.model import add_model_argument, chosen_model
 from jaxuvms.control import ALL_CONTROLLERS, MISMATCHES
 from jaxuvms.studies.cluster import barrier, join, leave
 from jaxuvms.studies.constants import DURATION_MAX
 from jaxuvms.studies.gains import load_gains
+from jaxuvms.studies.models import model_task
 from jaxuvms.studies.run_store import ChunkWarning
 from jaxuvms.studies.scenarios import TASKS
 from jaxuvms.studies.sweep import (
@@ -81,7 +84,8 @@ def add_sweep_parser(sub):
                    help="members per compiled batch (default %(default)s)")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     p.add_argument("--gains", type=Path, default=None,
-                   help="gains file (jaxuvms-gains/1 JSON) for the controllers it names")
+                   help="gains file (jaxuvms-gains/1 JSON) for the controllers it names; with "
+                        "--model, one written for that model (tune --model), another's refused")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep in --out (its manifest must match); damaged chunk "
                         "files are named and recomputed")
@@ -104,6 +108,15 @@ def _show_chunk_warning(show, message, category, *args, **kwargs):
         show(message, category, *args, **kwargs)
 
 
+def model_task_or_usage_error(model, args):
+    """``model_task(model, args.task)``; a model the task cannot run on (no arm, a singular
+    start) is a ``UsageError`` naming ``--model`` and ``--task``."""
+    try:
+        return model_task(model, args.task)
+    except ValueError as exc:
+        raise UsageError(f"--model {args.model} --task {args.task}: {exc}") from None
+
+
 def cmd_sweep(args) -> int:
     """The command; on a cluster (``jaxuvms.studies.cluster``) it joins after the checks that need no
     JAX backend and before any computation, and leaves after process 0 wrote the report."""
@@ -113,6 +126,7 @@ def cmd_sweep(args) -> int:
     from jaxuvms.reports.sweep import summarize, summary_lines, write_sweep_report
 
     model = chosen_model(args.model, args.dtype)  # a bad --model: a usage error, before any work
+    task = None if model is None else model_task_or_usage_error(model, args)
     out = Path(args.out)
     created = not out.exists()
     request = None
@@ -136,7 +150,7 @@ def cmd_sweep(args) -> int:
             join(request)  # before the first JAX computation (the gains below are arrays)
         gains = None
         if args.gains is not None:
-            loaded = load_gains(args.gains, jnp.dtype(args.dtype))
+            loaded = load_gains(args.gains, jnp.dtype(args.dtype), model)  # of this model
             gains = {k: v for k, v in loaded.items() if k in config.controllers}
             if not gains:
                 raise ValueError(f"gains: {args.gains} holds {sorted(loaded)}, none of the "
@@ -145,7 +159,7 @@ def cmd_sweep(args) -> int:
             warnings.showwarning = functools.partial(_show_chunk_warning, warnings.showwarning)
             result = run_sweep(config, spec, gains, out=out, resume=args.resume,
                                max_chunks=args.max_chunks, workers=args.workers,
-                               barrier_timeout=args.barrier_timeout, model=model)
+                               barrier_timeout=args.barrier_timeout, model=model, task=task)
     except (ValueError, OSError) as exc:  # a joined process then leaves as cluster.py says
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)
         return 2

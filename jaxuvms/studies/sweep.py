@@ -23,16 +23,21 @@ first chunk (which compiles), ``workers`` chunks run at once on host threads: on
 one XLA call leaves the cores partly idle between its small kernels, that is the way to fill
 them (results identical, tested).
 
-Any model (``run_sweep(..., model=...)``, ``jaxuvms sweep --model NAME|FILE``): the joint-space
-task only, ``references.hold_and_sway(model)`` (the joint task (3.85) carried over: base held at
-the zero pose, every joint swaying) from rest at its zero start, by the joint-space controllers
-with ``Controller.params_for(model)`` gains (a gains file holds the seed's: refused), plants of
+Any model (``run_sweep(..., model=...)``, ``jaxuvms sweep --model NAME|FILE``): the task
+``config.task`` carried over to the model (``studies.models.model_task``, default start zeros:
+the joint task as ``references.hold_and_sway(model)``, errors named after the model's
+coordinates; the triangle and the force task placed relative to the model's tool point, scaled
+by its arm's reach, with the seed task's controllers), from rest at the task's start plus the
+sampled offsets, with ``Controller.params_for(model)`` gains or a gains file written for this
+model (``gains.load_gains(path, dtype, model)`` refuses another model's, naming both), plants of
 ``with_plant_current(model)`` (the 0.2 m/s current) drawn by ``uncertainty.
 sample_model_ensemble`` from a spec (default ``default_model_spec(model)``), nominal model
-``nominal_model(with_plant_current(model, nominal), nominal)``. The errors are named after the
-model's coordinates (``studies.models.coordinates``); the manifest records ``model`` (its name
-and ``model_digest``), so a folder of another model (or of the seed, whose manifest has no
-``model``) is refused on resume naming that entry. The seed (``model=None``) runs as before.
+``nominal_model(with_plant_current(model, nominal), nominal)``. A model the task-space
+controllers cannot drive (no arm) is refused before any work, naming it. The manifest records
+``model`` (its name and ``model_digest``) and ``task`` (``ModelTask.describe``: start, scale,
+waypoints, plane, desired force), so a folder of another model or task (or of the seed, whose
+manifest has neither) is refused on resume naming the entry. The seed (``model=None``) runs as
+before.
 
 Chunk files (``jaxuvms.studies.run_store.RunFolder``). With an output folder, each finished
 chunk is written to ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) with the
@@ -97,7 +102,6 @@ from jaxuvms.argtypes import check_number
 from jaxuvms.control import (
     ALL_CONTROLLERS,
     MISMATCHES,
-    hold_and_sway,
     nominal_model,
     scenario_plant,
     with_plant_current,
@@ -106,10 +110,10 @@ from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT, Model
 from jaxuvms.studies.cluster import DEFAULT_BARRIER_TIMEOUT, MAX_TIMEOUT, barrier
-from jaxuvms.studies.models import coordinates, model_digest
+from jaxuvms.studies.models import ModelTask, model_digest, model_task
 from jaxuvms.studies.progress import compiling, phase
 from jaxuvms.studies.run_store import RunFolder
-from jaxuvms.studies.scenarios import TASKS, Task, get_task
+from jaxuvms.studies.scenarios import TASKS, get_task
 from jaxuvms.studies.uncertainty import (
     MAX_INDEX,
     UncertaintySpec,
@@ -213,7 +217,11 @@ def gains_digest(params) -> str:
 CHUNK_FIELDS = ("indices", "unit") + MEMBER_FIELDS  # the arrays of a chunk file
 
 
-def _controller_params(config: SweepConfig, gains: dict | None) -> dict:
+def _controller_params(config: SweepConfig, gains: dict | None, model: Model | None = None
+                       ) -> dict:
+    """Each swept controller's parameters in the config's dtype: ``gains[name]`` where given,
+    else ``default_params`` (the seed) or ``params_for(model)``. A given controller's fields
+    must have the default's shapes (a model's are its n_dof per coordinate)."""
     gains = gains or {}
     unknown = sorted(set(gains) - set(ALL_CONTROLLERS))
     if unknown:
@@ -221,29 +229,21 @@ def _controller_params(config: SweepConfig, gains: dict | None) -> dict:
                          f"{sorted(ALL_CONTROLLERS)}")
     dtype = jnp.dtype(config.dtype)
     cast = functools.partial(jax.tree_util.tree_map, lambda x: jnp.asarray(x, dtype))
-    return {name: cast(gains[name]) if name in gains else
-            ALL_CONTROLLERS[name].default_params(dtype) for name in config.controllers}
-
-
-def model_task(model: Model) -> Task:
-    """The joint task carried over to ``model``: ``hold_and_sway(model)``, errors named after
-    its coordinates, the joint task's controllers, horizon and largest step."""
-    joint = get_task("joint")
-    names, units = coordinates(model.structure)
-    return dataclasses.replace(
-        joint, title=f"hold and sway of {model.structure.name} (the joint task (3.85) on any "
-                     f"model)", reference=hold_and_sway(model), coordinates=names, units=units)
-
-
-def _model_params(config: SweepConfig, model: Model, gains: dict | None) -> dict:
-    if gains:
-        raise ValueError(f"gains: a gains file holds the seed's gains ({sorted(gains)}); with "
-                         f"--model {model.structure.name} the controllers take params_for(model)")
-    if config.task != "joint":
-        raise ValueError(f"task: with --model only the joint task runs (hold_and_sway), got "
-                         f"{config.task!r}")
-    dtype = jnp.dtype(config.dtype)
-    return {name: ALL_CONTROLLERS[name].params_for(model, dtype) for name in config.controllers}
+    if model is None:
+        return {name: cast(gains[name]) if name in gains else
+                ALL_CONTROLLERS[name].default_params(dtype) for name in config.controllers}
+    params = {}
+    for name in config.controllers:
+        params[name] = ALL_CONTROLLERS[name].params_for(model, dtype)
+        if name not in gains:
+            continue
+        ours = flat_fields(params[name])
+        for field, value in flat_fields(gains[name]).items():
+            if field in ours and np.shape(value) != np.shape(ours[field]):
+                raise ValueError(f"gains.{name}.{field}: shape {np.shape(value)}, model "
+                                 f"{model.structure.name!r} takes {np.shape(ours[field])}")
+        params[name] = cast(gains[name])
+    return params
 
 
 def scenario_text(config: SweepConfig) -> str:
@@ -311,7 +311,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
               max_chunks: int | None = None, process_index: int | None = None,
               process_count: int | None = None, devices=None, progress: bool = True,
               workers: int = 1, barrier_timeout: float = DEFAULT_BARRIER_TIMEOUT,
-              model: Model | None = None) -> dict:
+              model: Model | None = None, task: ModelTask | None = None) -> dict:
     """Run (or continue) a sweep; see the module docstring.
 
     ``gains``: ``{controller name: params}`` (e.g. from ``jaxuvms.gains.load_gains``); the
@@ -329,11 +329,22 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     duration filled in from the task); ``ise``, ``iae`` and ``max_abs_error`` have one column
     per entry of the task's error (``Task.coordinates``), ``rms_effort`` one per input (9).
     When incomplete, ``members`` holds what this process has (in member order).
-    ``model``: any ``Model`` instead of the seed (module docstring); the result's ``task`` is
-    the ``Task`` run (``model_task(model)`` for a model).
+    ``model``: any ``Model`` instead of the seed (module docstring); ``task``: the
+    ``ModelTask`` it runs (default ``model_task(model, config.task)``; another start, e.g.),
+    only with ``model``, built for it and named ``config.task``. The result's ``task`` is the
+    ``Task`` run.
     """
     config = config.validate()
-    task = config.scenario if model is None else model_task(model)
+    if model is None:
+        if task is not None:
+            raise ValueError("task: a ModelTask is for a model's sweep (model=...)")
+        task = config.scenario
+    elif task is None:
+        task = model_task(model, config.task)  # refuses a model without an arm, naming it
+    elif not (isinstance(task, ModelTask) and task.name == config.task
+              and task.describe().get("model") == model.structure.name):
+        raise ValueError(f"task: must be model_task(model, {config.task!r}) of model "
+                         f"{model.structure.name!r}, got {getattr(task, 'title', task)!r}")
     if spec is None:
         spec = default_spec() if model is None else default_model_spec(model)
     if not isinstance(spec, UncertaintySpec):
@@ -365,9 +376,10 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     else:
         base = with_plant_current(model, "default")
         check_model_draws(spec, base)
-        params = _model_params(config, model, gains)
+        params = _controller_params(config, gains, model)
         doc = {**manifest(config, spec, params), "scenario": task.title,
-               "model": {"name": model.structure.name, "sha256": model_digest(model)}}
+               "model": {"name": model.structure.name, "sha256": model_digest(model)},
+               "task": task.describe()}
     folder = None if out is None else RunFolder(Path(out), doc, resume,
                                                 shared=process_count > 1, fields=CHUNK_FIELDS)
 
@@ -379,7 +391,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     truth = scenario_plant(config.nominal, dtype) if model is None else \
         with_plant_current(model, config.nominal)
     nominal = jax.device_put(nominal_model(truth, config.nominal), replicated)
-    zeta0 = task.initial_zeta(np.float64) if model is None else None
+    zeta0 = task.initial_zeta(np.float64)
     dt = jax.device_put(jnp.asarray(config.dt, dtype), replicated)
     max_abs = jax.device_put(jnp.asarray(config.max_abs, dtype), replicated)
     all_indices = config.first_index + np.arange(config.members, dtype=np.int64)
@@ -391,7 +403,7 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     def run_chunk(name, c):
         t0 = time.perf_counter()
         ens = sample_ensemble(spec, chunks[c], dtype, zeta0=zeta0) if model is None else \
-            sample_model_ensemble(spec, chunks[c], base, dtype)
+            sample_model_ensemble(spec, chunks[c], base, dtype, zeta0=zeta0)
         plant = jax.device_put(_pad(ens.plant, padded), batched)
         state0 = jax.device_put(_pad(ens.state0, padded), batched)
         if name not in compiled:  # compiled by a controller's first chunk, run alone
