@@ -178,7 +178,7 @@ def profile_stages(batch=1024, n_steps=20, trace_dir=None):
     """Where the DL closed loop's time goes: one run under ``jax.profiler`` with XLA's
     per-kernel trace events (``--xla_cpu_enable_xprof_traceme``, set by ``--profile`` before
     JAX starts), each kernel's time attributed through its HLO metadata to the plant step or
-    the controllers' nominal model and to the fast path's stage (``recursive._materialize``'s
+    the controllers' nominal model and to the fast path's stage (``scalar.materialize``'s
     ``stage_<name>`` scopes; kernels outside a stage count as "other" of their part, e.g. the
     plant's Cholesky factor and solve). Kernel time summed over threads."""
     import collections

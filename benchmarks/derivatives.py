@@ -11,7 +11,7 @@ are not hoisted), its forward pass and its gradient with respect to every state 
 each of these derivative strategies:
 
   ``rule`` (the library's): forward dynamics by ``M^-1 (d tau - dID)`` with forward mode
-      through ``dynamics.generalized_torque`` (body Jacobians, matrix-vector products); the
+      through ``body_terms.generalized_torque`` (body Jacobians, matrix-vector products); the
       nominal torque by forward mode through the same function.
   ``full_matrix`` (the library's before 2026-12-16): forward mode through the Jacobian path
       that forms the 9x9 matrices, ``cholesky_solve(M, tau - h)`` and ``M a + C y + ...``.

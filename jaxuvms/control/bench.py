@@ -294,10 +294,11 @@ def torque_mode_step(params: TorqueParams, state: TorqueState,
     """``tau = M(ddq_d + K_d de + K_p e + K_i int e) + C dq + G + f_fric + M W^T h(s)``,
     (5.4)-(5.5), ``W_dot = gamma h s^T P F`` (5.6), ``s = [int e; e; de]``, F = [0 0 I]^T.
 
-    All model terms are the nominal ones at the measured state, in closed form
-    (``bench_arm.inverse_dynamics``), and P is ``pid_lyapunov_closed_form`` of the gains, so the
-    compiled step is a few fused kernels with no library call. ``f_fric`` is the static
-    friction estimate in the direction of the desired motion, ``f tanh(dq_d / v_s)``: at the
+    All model terms are the nominal ones at the measured state, in one call of
+    ``bench_arm.inverse_dynamics``, i.e. ``dynamics.chain``'s RNEA on ``bench_arm.arm_model``;
+    P is ``pid_lyapunov_closed_form`` of the gains (no linear solve in the compiled step).
+    ``f_fric`` is the static friction estimate in the direction of the desired motion,
+    ``f tanh(dq_d / v_s)``: at the
     measured speed it would vanish whenever a joint sticks, so breakaway would never be
     compensated (the servo reports 0 below 0.0116 rad/s). The reference acceleration is the
     backward difference of the reference velocity (the interface carries position and

@@ -207,20 +207,24 @@ def test_syntax_error_names_the_file(tmp_path):
         io.load(bad)
 
 
-def test_ax12_bench_mass_matrix_and_gravity_equal_bench_arm():
-    """The generic chain dynamics of the bench file give ``bench_arm.mass_matrix`` and
-    ``gravity_torque`` (bias forces at rest, in air) at random joint angles."""
-    from jaxuvms.dynamics import chain
-
-    model = io.load("ax12-bench")
-    bench = bench_arm.seed_bench()
-    q = jnp.asarray(np.random.default_rng(11).uniform(-np.pi, np.pi, (4, 4)))
-    ours = jax.jit(jax.vmap(lambda x: (chain.mass_matrix(model, x),
-                                       chain.bias_forces(model, x, jnp.zeros(4)))))(q)
-    theirs = jax.jit(jax.vmap(lambda x: (bench_arm.mass_matrix(bench, x),
-                                         bench_arm.gravity_torque(bench, x))))(q)
-    np.testing.assert_allclose(ours[0], theirs[0], rtol=1e-12, atol=1e-18)
-    np.testing.assert_allclose(ours[1], theirs[1], rtol=1e-12, atol=1e-15)
+def test_ax12_bench_file_is_arm_model_of_the_seed_bench():
+    """The built-in ``ax12-bench`` file holds Table 5.1's numbers as ``bench_arm.arm_model``
+    maps a ``BenchParams`` onto the chain: every ``ModelParams`` field of the loaded file equals
+    that of ``arm_model(seed_bench())``, and a changed parameter lands in its field."""
+    loaded = io.load("ax12-bench")
+    mapped = bench_arm.arm_model(bench_arm.seed_bench())
+    assert mapped.structure == loaded.structure
+    for name in loaded.params.__dataclass_fields__:
+        np.testing.assert_allclose(getattr(mapped.params, name), getattr(loaded.params, name),
+                                   rtol=0, atol=1e-15, err_msg=name)
+    other = bench_arm.arm_model(bench_arm.updated(
+        bench_arm.seed_bench(), link_mass=[0.07, 0.05, 0.04, 0.02],
+        link_length=[0.1, 0.09, 0.12, 0.07], link_com=[0.05, 0.06, 0.1, 0.03], gravity=9.7))
+    np.testing.assert_array_equal(other.params.mass[1:], [0.07, 0.05, 0.04, 0.02])
+    np.testing.assert_array_equal(other.params.com[1:, 2], [0.05, 0.06, 0.1, 0.03])
+    np.testing.assert_array_equal(other.params.joint_position[1:, 2], [0.1, 0.09, 0.12])
+    np.testing.assert_array_equal(other.params.tool_position, [0.0, 0.0, 0.07])
+    assert float(other.params.gravity) == 9.7
 
 
 def test_docs_example_loads():
