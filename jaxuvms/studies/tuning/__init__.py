@@ -15,6 +15,12 @@ an ensemble of sampled plants (``jaxuvms.uncertainty``) whose members start at t
 ``initial_zeta`` plus the spec's offsets. The controller keeps its fixed nominal model
 (``nominal_model(scenario_plant("default"))``), it never sees the sampled truth.
 
+Any model (``--model``, ``TuneConfig.model`` / ``model_sha256``): NN and DL on the model's joint
+task (``hold_and_sway``), ensembles of ``default_model_spec(model)`` as ``sweep --model`` draws
+them, defaults and boxes around ``params_for(model)``, DL's ``mu`` capped over the horizon
+(``space``); the gains file records the model, and a file or resume of another model is
+refused naming it.
+
 Parameterisation (``GainSpace``). Every tuned gain ``g`` is positive and bounded through a
 log-sigmoid map of an unconstrained ``z``::
 

@@ -5,7 +5,6 @@ has them; the configurations name it, ``TuneConfig.model``)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -21,6 +20,7 @@ from jaxuvms.studies.tuning.accounting import (
     method_losses,
     method_spent,
 )
+from jaxuvms.studies.progress import note
 from jaxuvms.studies.tuning.config import EFFORT_RTOL, TuneConfig
 from jaxuvms.studies.tuning.evaluation import evaluate, problem_dtype_of, tuning_ensembles
 from jaxuvms.studies.constants import COORDINATES
@@ -43,12 +43,11 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
     fwd, grad = compiled_functions(problem)
     dtype = problem_dtype(problem)
     z0 = jnp.asarray(z_from_params(problem.space, problem.base), dtype)
-    cost = measure_cost_ratio(fwd, grad, z0)
+    cost = measure_cost_ratio(fwd, grad, z0, name=name, log=log)
     ratio = cost["grad_cost_ratio"]
-    if log:
-        print(f"[tune {name}] forward {cost['forward_s']:.3g} s, gradient {cost['gradient_s']:.3g}"
-              f" s: one gradient = {ratio:.2f} rollout equivalents (compile {cost['forward_compile_s']:.0f}"
-              f" + {cost['gradient_compile_s']:.0f} s)", file=sys.stderr, flush=True)
+    note(f"[tune {name}] forward {cost['forward_s']:.3g} s, gradient {cost['gradient_s']:.3g}"
+         f" s: one gradient = {ratio:.2f} rollout equivalents (compile "
+         f"{cost['forward_compile_s']:.0f} + {cost['gradient_compile_s']:.0f} s)", log)
     runners = {"adam": run_adam, "lbfgs": run_lbfgs}
     hists = {m: runners[m](problem, grad, fwd, state_path(out, name, m), resume, log)
              for m in config.methods}
