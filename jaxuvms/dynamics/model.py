@@ -42,6 +42,11 @@ Hydrodynamic description per body (static, ``Structure.hydro``):
      ``0.5 rho C_D w L |v_n| v_n`` (2.29)-(2.32) acts at the centre at run time.
 Every body's ``added_mass`` enters its spatial inertia (2.20); fields a body's description does
 not use must be zero (``validate_model`` refuses anything else, so nothing is silently ignored).
+
+Over 500 lines as one module on purpose: the structure, the numbers, their validation and the
+derived quantities (strip-theory added mass, placements, the seed as a model) are one
+description that changes together, and most of the text is docstrings and the checks'
+messages, which name each bad field and its range.
 """
 
 from __future__ import annotations

@@ -52,6 +52,11 @@ rate that holds much further (benchmarks/hardware_loop.md: ~51-57 Hz at 4 ms lat
 ISE (5.21) on the hardware is ``sum_k e_k^2 / rate`` per joint over the logged cycles, with
 ``e_k = p_d,k - p_k`` (5.8) on the measured (quantised) positions, the same definition as
 the simulated bench.
+
+Over 500 lines as one module on purpose: setup, the fixed-rate cycle, fault handling and the
+torque-off shutdown share the loop's state and its ordering guarantees (goal = present before
+torque on, limits before every write, torque off read back on every exit path); split, those
+guarantees would be spread over modules that each hold part of them.
 """
 
 from __future__ import annotations

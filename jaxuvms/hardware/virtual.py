@@ -24,6 +24,10 @@ each choice is marked MODEL: a packet with a wrong checksum is answered with the
 bit by the addressed servo (as the e-manual's error table implies; ``reply_to_bad_checksum``
 turns that off), a broadcast PING is not answered (the SDK refuses to send one), undefined
 instructions get the INSTRUCTION bit, and the remaining choices are noted where they are made.
+
+Over 500 lines as one module on purpose: the servo's control table, its packet handling and
+the two transports (in-process port, pseudo-terminal) are one emulated device; each MODEL
+choice above is made once, next to the behaviour it decides.
 """
 
 from __future__ import annotations
