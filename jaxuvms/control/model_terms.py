@@ -121,6 +121,13 @@ def nominal_torque(nominal, zeta, xi, y, a):
     return chain.nominal_torque(nominal, zeta, xi, y, a)
 
 
+def mass_matrix(nominal, zeta) -> jax.Array:
+    """``M(zeta)`` (n_dof, n_dof) of (2.38), rigid plus added inertia: ``chain.mass_matrix``
+    (CRBA) of a ``Model``, ``dynamics.mass_matrix`` of ``UVMSParams``."""
+    return chain.mass_matrix(nominal, zeta) if is_model(nominal) else seed_mass_matrix(nominal,
+                                                                                        zeta)
+
+
 def effective_inertia(nominal, zeta) -> jax.Array:
     """``1 / (M(zeta)^-1)_kk`` (n_dof,): the inertia coordinate k shows to its own force when
     the other coordinates are free (rigid plus added inertia; ``chain.mass_matrix`` for a
@@ -128,9 +135,7 @@ def effective_inertia(nominal, zeta) -> jax.Array:
     the inertia with the others locked, and on a strongly coupled arm (``ax12-bench`` at zero,
     ``M_kk`` up to 14x the effective value) gains scaled by it drive the coupled modes far
     faster than the seed's, beyond what a 1 ms step resolves."""
-    mass = chain.mass_matrix(nominal, zeta) if is_model(nominal) else seed_mass_matrix(nominal,
-                                                                                        zeta)
-    return 1.0 / jnp.diagonal(jnp.linalg.inv(mass))
+    return 1.0 / jnp.diagonal(jnp.linalg.inv(mass_matrix(nominal, zeta)))
 
 
 def seed_per_coordinate(model, seed_values) -> jax.Array:
@@ -144,13 +149,38 @@ def seed_per_coordinate(model, seed_values) -> jax.Array:
     return jnp.concatenate([seed_values[:6], joints]) if n_base(model) else joints
 
 
+def smallest_effective_inertia(nominal, zetas) -> jax.Array:
+    """``effective_inertia`` (n_dof,) at one pose ``zetas`` (n_dof,), or per coordinate its
+    smallest over the poses ``zetas`` (P, n_dof) (vmapped)."""
+    zetas = jnp.asarray(zetas)
+    if zetas.ndim == 1:
+        return effective_inertia(nominal, zetas)
+    return jnp.min(jax.vmap(lambda z: effective_inertia(nominal, z))(zetas), axis=0)
+
+
 def inertia_ratio(model, zeta0, seed_zeta0) -> jax.Array:
-    """``effective_inertia`` of ``model`` at ``zeta0`` over the seed's at ``seed_zeta0``
-    (n_dof,), per coordinate as ``seed_per_coordinate`` pairs them: how much heavier each
-    coordinate of the model is."""
+    """``smallest_effective_inertia`` of ``model`` at ``zeta0`` over the seed's at
+    ``seed_zeta0`` (n_dof,), per coordinate as ``seed_per_coordinate`` pairs them: how much
+    heavier each coordinate of the model is. Each of ``zeta0``, ``seed_zeta0`` is one pose
+    (n_dof,) or poses (P, n_dof), whose per-coordinate smallest value is taken."""
     dtype = jnp.asarray(zeta0).dtype
-    seed = effective_inertia(seed_uvms(dtype), jnp.asarray(seed_zeta0, dtype))
-    return effective_inertia(model, jnp.asarray(zeta0, dtype)) / seed_per_coordinate(model, seed)
+    seed = smallest_effective_inertia(seed_uvms(dtype), jnp.asarray(seed_zeta0, dtype))
+    own = smallest_effective_inertia(model, jnp.asarray(zeta0, dtype))
+    return own / seed_per_coordinate(model, seed)
+
+
+def inner_loop_step(nominal, zetas, gain, dt) -> jax.Array:
+    """``dt lambda_max(M(zeta)^-1 diag(gain))`` (), the largest over the poses ``zetas``
+    (P, n_dof): the fastest pole of ``M s_dot = -diag(gain) s`` per step of ``dt`` s, ``gain``
+    (n_dof,) positive (N/(m/s), N m/(rad/s)). ``M^-1 D`` is similar to the symmetric
+    ``D^1/2 M^-1 D^1/2``, whose ``eigvalsh`` is taken. An explicit step with the force held
+    over it is stable below 2 and decays monotonically below 1."""
+    root = jnp.sqrt(jnp.asarray(gain))
+
+    def step(zeta):
+        a = root[:, None] * jnp.linalg.inv(mass_matrix(nominal, zeta)) * root[None, :]
+        return jnp.max(jnp.linalg.eigvalsh(0.5 * (a + a.T)))
+    return dt * jnp.max(jax.vmap(step)(jnp.asarray(zetas)))
 
 
 def check_reaches(name: str, model) -> None:

@@ -25,13 +25,17 @@ Default ``mu = 50``, not the printed 150, which limit-cycles at 1 kHz (SPEC sect
 
 from __future__ import annotations
 
+import math
+
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxuvms.control.interface import Controller
 from jaxuvms.control.model_terms import (
     inertia_ratio,
+    inner_loop_step,
     is_model,
     nominal_torque,
     seed_per_coordinate,
@@ -40,9 +44,12 @@ from jaxuvms.control.model_terms import (
     zeta_rate,
 )
 from jaxuvms.control.rbf import rbf_features, rbf_output
-from jaxuvms.control.references import joint_task_initial_zeta
+from jaxuvms.control.references import hold_and_sway, joint_task_initial_zeta
+from jaxuvms.dynamics import DEFAULT_DT, seed_uvms
 
 PRINTED_MU = 150.0
+PERIOD_SAMPLES = 128  # poses per period of the reference that params_for's rule looks at
+MU_STEP_BOUND = 0.9  # params_for keeps dt lambda_max(M^-1 diag(mu)) at most this
 
 
 @chex.dataclass(frozen=True, mappable_dataclass=False)
@@ -87,30 +94,56 @@ def default_params(dtype=None, mu: float = 50.0) -> DLParams:
     )
 
 
+def period_poses(reference, dtype, samples: int = PERIOD_SAMPLES) -> jax.Array:
+    """``zeta_d`` (samples, n_dof) of ``reference`` (a ``references.HoldAndSway``) at
+    ``samples`` evenly spaced steps of ``DEFAULT_DT`` over one period ``2 pi / frequency``
+    (20 s), the start included."""
+    period = round(2.0 * math.pi / reference.frequency / DEFAULT_DT)
+    ks = np.round(np.linspace(0, period, samples, endpoint=False)).astype(int)
+    dt = jnp.asarray(DEFAULT_DT, dtype)
+    return jax.vmap(lambda k: reference(k, dt).pos)(jnp.asarray(ks))
+
+
 def params_for(model, dtype=None, zeta0=None, mu: float = 50.0) -> DLParams:
     """Defaults of DL for any ``model`` (the seed's ``UVMSParams``: ``default_params``).
 
     Rule: the rates of the two sliding surfaces ``k_w``, ``k_n`` (1/s), the outer loop's
     ``rho_w``, ``c_w`` (velocities), ``w0`` (zero), the RBF sets and ``eps`` are the seed's
-    (Sec. 3.4.3 C; the per-coordinate ones through ``model_terms.seed_per_coordinate``); the
+    (Sec. 3.4.3 C; the per-coordinate ones through ``model_terms.seed_per_coordinate``). The
     inner loop's force-like gains ``mu`` (N/(m/s), a damping on s_n), ``rho_n`` (N, the
     switching amplitude) and ``gamma`` (the rate of the RBF force W^T h, (3.73)) become per
-    coordinate, the seed's value times the ratio of the model's effective inertia
-    ``1 / (M^-1)_kk`` at ``zeta0`` (default zeros, the start of ``references.hold_and_sway``)
-    to the seed's at the joint task's start (``model_terms.inertia_ratio``, which says why not
-    ``M_kk``), so that ``M s_n_dot = -mu s_n - ...`` decays at the
-    seed's rate on a lighter or heavier coordinate.
+    coordinate, the seed's value times the ratio of the model's smallest effective inertia
+    ``1 / (M^-1)_kk`` along one period of ``references.hold_and_sway(model, zeta0)`` (``zeta0``
+    concrete, default zeros) to the seed's smallest along one period of its joint task (3.85)
+    (``model_terms.inertia_ratio``, which says why not ``M_kk`` and how the seed's joints are
+    paired with the model's; ``PERIOD_SAMPLES`` poses each, ``period_poses``): so that each
+    coordinate's own pole of ``M s_n_dot = -mu s_n - ...`` (3.65), ``mu_k (M^-1)_kk``, is at
+    the task's worst pose the seed's at its worst (the effective inertia of a joint varies
+    with the arm's pose, ~20-fold for the first joint of ``bluerov2-alpha5``), not only at
+    the start. Then ``mu`` alone is scaled down by one common factor where needed so that
+    ``dt lambda_max(M(zeta)^-1 diag(mu))`` (``model_terms.inner_loop_step``, dt =
+    ``DEFAULT_DT``) is at most ``MU_STEP_BOUND`` = 0.9 at every sampled pose: the coupling of
+    the coordinates can make the fastest pole faster than every coordinate's own; below 1 the
+    explicit inner loop decays monotonically (``jaxuvms.studies.tuning``, "DL"), and the 10%
+    margin covers the poses between the samples. The seed's scalar ``mu = 50`` along its own
+    task reaches 0.68; on ``seed-uvms`` started at ``joint_task_initial_zeta`` the vehicle's
+    six gains are the seed's (ratio 1 up to rounding).
     """
     if not is_model(model):
         return default_params(dtype, mu)
     dtype = dtype or model.params.mass.dtype
     seed = default_params(dtype, mu)
-    zeta0 = jnp.zeros(model.structure.n_dof, dtype) if zeta0 is None else zeta0
-    ratio = inertia_ratio(model, zeta0, joint_task_initial_zeta(dtype))
+    poses = period_poses(hold_and_sway(model, None if zeta0 is None else np.asarray(zeta0)),
+                         dtype)
+    seed_start = np.asarray(joint_task_initial_zeta(np.float64))
+    seed_poses = period_poses(hold_and_sway(seed_uvms(dtype), seed_start), dtype)
+    ratio = inertia_ratio(model, poses, seed_poses)
+    mu_k = seed.mu * ratio
+    step = inner_loop_step(model, poses, mu_k, DEFAULT_DT)
     return seed.replace(k_n=seed_per_coordinate(model, seed.k_n),
                         k_w=seed_per_coordinate(model, seed.k_w),
-                        mu=seed.mu * ratio, rho_n=seed.rho_n * ratio,
-                        gamma=seed.gamma * ratio)
+                        mu=mu_k * jnp.minimum(1.0, MU_STEP_BOUND / step),
+                        rho_n=seed.rho_n * ratio, gamma=seed.gamma * ratio)
 
 
 def init(params: DLParams) -> DLState:
