@@ -16,6 +16,7 @@ from jaxuvms.control import BS, DL, NN, closed_loop, joint_task, joint_task_init
 from jaxuvms.control import model_terms as mt
 from jaxuvms.control.mismatch import nominal_model, with_plant_current
 from jaxuvms.control.references import hold_and_sway
+from jaxuvms.control.sliding_mode import period_poses
 from jaxuvms.dynamics import State, seed_uvms
 from jaxuvms.dynamics.model import Model, seed_model, seed_model_params
 from jaxuvms.dynamics.model_io import load
@@ -102,8 +103,13 @@ def test_params_for_sizes_and_rule():
     assert nn.k_p.shape == (n,) and NN.init(nn).weights.shape == (5, n)
     np.testing.assert_array_equal(nn.k_p[:6], NN.default_params().k_p[:6])
     np.testing.assert_array_equal(nn.k_d[6:], 100.0)  # the median of the seed's joints
-    dl = DL.params_for(model)
-    np.testing.assert_allclose(dl.mu, 50.0 * ratio)
+    dl = DL.params_for(model)  # the smallest inertia along a period (test_dl_defaults_model)
+    seed_start = np.asarray(joint_task_initial_zeta())
+    period_ratio = mt.inertia_ratio(
+        model, period_poses(hold_and_sway(model), np.float64),
+        period_poses(hold_and_sway(seed_uvms(), seed_start), np.float64))
+    np.testing.assert_allclose(dl.mu, 50.0 * period_ratio)  # 0.61 < 0.9: no common factor
+    np.testing.assert_allclose(dl.rho_n, 1.5 * period_ratio)
     bs = BS.params_for(model)
     np.testing.assert_allclose(bs.lambda2[:6], BS.default_params().lambda2[:6] * ratio[:6])
     assert BS.init(bs).phi.shape == (3, n)
