@@ -212,3 +212,18 @@ def test_force_sweep_on_bluerov2_alpha5_makes_contact():
     assert np.all(m["ise"][:, 3] > 0)
     assert result["manifest"]["task"]["plane_point"] == model_task(rov, "force").describe()[
         "plane_point"]
+
+
+def test_run_sweep_takes_only_a_task_built_for_its_model_and_task(rov):
+    tri = model_task(rov, "triangle", np.full(10, 0.05))  # another start, from Python
+    assert tri.describe()["start"] == [0.05] * 10
+    config = SweepConfig(task="force", members=2, duration=0.01)
+    with pytest.raises(ValueError, match=r"task: must be model_task\(model, 'force'\) of "
+                                         r"model 'bluerov2-alpha5'"):
+        run_sweep(config, model=rov, task=tri)
+    with pytest.raises(ValueError, match=r"task: must be model_task\(model, 'triangle'\) of "
+                                         r"model 'seed-uvms'"):
+        run_sweep(SweepConfig(task="triangle", members=2, duration=0.01), model=seed_model(),
+                  task=tri)
+    with pytest.raises(ValueError, match=r"task: a ModelTask is for a model's sweep"):
+        run_sweep(SweepConfig(task="triangle", members=2, duration=0.01), task=tri)
