@@ -140,10 +140,11 @@ def params_for(model, dtype=None, zeta0=None, mu: float = 50.0) -> DLParams:
     ratio = inertia_ratio(model, poses, seed_poses)
     mu_k = seed.mu * ratio
     step = inner_loop_step(model, poses, mu_k, DEFAULT_DT)
+    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731  (the model's numbers may be wider)
     return seed.replace(k_n=seed_per_coordinate(model, seed.k_n),
                         k_w=seed_per_coordinate(model, seed.k_w),
-                        mu=mu_k * jnp.minimum(1.0, MU_STEP_BOUND / step),
-                        rho_n=seed.rho_n * ratio, gamma=seed.gamma * ratio)
+                        mu=cast(mu_k * jnp.minimum(1.0, MU_STEP_BOUND / step)),
+                        rho_n=cast(seed.rho_n * ratio), gamma=cast(seed.gamma * ratio))
 
 
 def init(params: DLParams) -> DLState:

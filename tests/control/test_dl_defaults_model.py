@@ -76,6 +76,9 @@ def test_coupling_scales_mu_down_by_one_factor():
     assert _steps(model, params.mu, _poses(model)).max() <= 1.0 + 1e-9
     np.testing.assert_allclose(params.rho_n, 1.5 * ratio, rtol=1e-12)
     np.testing.assert_allclose(params.gamma, 2.0 * ratio, rtol=1e-12)
+    narrow = DL.params_for(model, jnp.float32, mu=sm.PRINTED_MU)  # float64 model, float32 gains
+    assert {leaf.dtype for leaf in jax.tree_util.tree_leaves(narrow)} == {np.dtype(np.float32)}
+    np.testing.assert_allclose(narrow.mu, params.mu, rtol=1e-5)
 
 
 @pytest.mark.parametrize("mu", [50.0, sm.PRINTED_MU])
