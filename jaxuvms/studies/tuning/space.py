@@ -7,11 +7,11 @@ its joints' median, so the Hurwitz argument of the docstring holds as it stands)
 caps carried over: ``rho_w <= c_w / dt`` as on the seed, and ``mu`` (per coordinate on a model)
 capped by a common factor so that ``dt lambda_max(M(zeta_d)^-1 diag(mu)) <= 1`` along
 ``hold_and_sway(model)`` over the tuning horizon (``mu_cap_factor``; with a scalar ``mu``
-that is the seed's ``mu <= lambda_min(M) / dt``). Over the horizon, not over a whole period
-as on the seed: along a whole period the defaults of ``params_for`` themselves can break the
-bound (on ``bluerov2-alpha5`` the first joint's effective inertia varies about 20-fold with
-the arm's pose, and at its worst pose of a period the defaults reach ``dt lambda_max`` = 2.39,
-2001 samples; 0.33 over the first second), so a box over the whole period would not contain
+that is the seed's ``mu <= lambda_min(M) / dt``). The cap is taken over the poses the run
+visits (the horizon), where it matters: the box reaches 4x the defaults. The defaults
+themselves keep ``dt lambda_max <= 0.9`` along a whole period (``control.sliding_mode.
+params_for`` sizes ``mu`` by the smallest effective inertia along it; on ``bluerov2-alpha5``
+the first joint's varies about 20-fold with the arm's pose), so the box always contains
 them."""
 
 from __future__ import annotations
