@@ -484,16 +484,16 @@ def back_emf_damping(params: BenchParams):
     return params.stall_torque / params.no_load_speed
 
 
-def _substep(params: BenchParams, state: BenchState, servo_input: ServoInput, h):
-    """One semi-implicit Euler step; velocity-linear stiff terms implicit (linearised)."""
+def _substep(params: BenchParams, model: Model, state: BenchState, servo_input: ServoInput, h):
+    """One semi-implicit Euler step of the arm ``model = arm_model(params)``; velocity-linear
+    stiff terms implicit (linearised)."""
     q, dq = state
     drive, drive_damping = _drive(params, q, dq, servo_input)
     f_s, v_s = params.static_friction, params.friction_velocity
     coulomb = f_s * jnp.tanh(dq / v_s)
     coulomb_slope = f_s / v_s * (1.0 - jnp.tanh(dq / v_s) ** 2)
     damping = drive_damping + params.viscous_friction + coulomb_slope
-    model = arm_model(params)
-    m, bias = chain.mass_matrix(model, q), chain.bias_forces(model, q, dq)  # M, C dq + G (5.1)
+    m, bias = chain.mass_matrix_and_bias(model, q, dq)  # M, C dq + G of (5.1), one pass
     explicit = drive - bias - coulomb + coulomb_slope * dq
     # (M + h B) dq+ = M dq + h (tau_explicit): damping B dq+ taken at the new velocity.
     dq_next = jnp.linalg.solve(m + h * jnp.diag(damping), m @ dq + h * explicit)
@@ -508,7 +508,8 @@ def bench_step(params: BenchParams, state: BenchState, servo_input: ServoInput, 
     ``jax.jit`` (``dt`` static or traced): called eagerly it retraces the substep loop each time.
     """
     registers = servo_registers(servo_input)
-    body = lambda s: _substep(params, s, registers, h)  # noqa: E731
+    model = arm_model(params)  # once per step, outside the substep loop
+    body = lambda s: _substep(params, model, s, registers, h)  # noqa: E731
     if isinstance(dt, jax.core.Tracer):
         n = jnp.maximum(jnp.ceil(dt / MAX_SUBSTEP - 1e-9), 1.0)
         h = dt / n

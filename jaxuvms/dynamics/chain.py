@@ -31,7 +31,11 @@ order ``[v; w]`` (linear first, as Fossen) at each body-frame origin:
     body's inertia (never a force from a differenced acceleration).
 Joint axes that are coordinate axes (``Joint.coordinate_axis``), and cylinder axes that are,
 index a component instead of multiplying by the axis (structural zeros). Every number stays a
-traced leaf of ``ModelParams``.
+traced leaf of ``ModelParams``. ``mass_matrix_and_bias`` runs the CRBA and the RNEA on one
+forward kinematics (``forward_dynamics`` and the bench arm's servo substep use it), and the
+small matrix products are sums of elementwise products (``_mul``) that XLA:CPU fuses, not one
+``dot`` kernel each (the bench arm's M and h: 51 dots and 128 fusions -> 0 dots and 145
+fusions; its 20 s simulated bench runs 2.4x faster, ``benchmarks/README.md``).
 
 End-effector (the tool point ``ModelParams.tool_position``, fixed in the last body): its
 inertial position, the Jacobian ``J`` (3, n_dof) with ``x_e_dot = J xi`` (4.4) and
@@ -89,13 +93,23 @@ def _n_base(structure: Structure) -> int:
     return 6 if structure.base == "floating" else 0
 
 
+def _mul(a, b):
+    """``a @ b`` for a small matrix ``a`` (m, k) and a vector (k,) or matrix (k, p) ``b``,
+    written as ``sum_i a[:, i] b[i]`` of elementwise products: XLA:CPU fuses these with their
+    neighbours, where each ``dot`` of a 3- or 6-vector would be a kernel of its own."""
+    col = (lambda i: a[:, i]) if b.ndim == 1 else (lambda i: a[:, i, None])
+    return functools.reduce(lambda acc, i: acc + col(i) * b[i], range(1, a.shape[1]),
+                            col(0) * b[0])
+
+
 def _axis_rotation(joint, angle):
     """Rotation by ``angle`` about the joint's unit axis (Rodrigues; a coordinate axis: Rx/Ry/Rz)."""
     k = joint.coordinate_axis
     if k is not None:
         return _COORDINATE_ROTATION[k](angle)
     s = skew(jnp.asarray(joint.axis, angle.dtype))
-    return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * s + (1.0 - jnp.cos(angle)) * (s @ s)
+    return (jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * s
+            + (1.0 - jnp.cos(angle)) * _mul(s, s))
 
 
 def _placement(model: Model, j: int, q):
@@ -103,26 +117,26 @@ def _placement(model: Model, j: int, q):
     joint = model.structure.joints[j]
     rot0, pos = model.params.joint_rotation[j], model.params.joint_position[j]
     if joint.kind == "revolute":
-        return rot0 @ _axis_rotation(joint, q), pos
-    return rot0, pos + rot0 @ (jnp.asarray(joint.axis, q.dtype) * q)
+        return _mul(rot0, _axis_rotation(joint, q)), pos
+    return rot0, pos + _mul(rot0, jnp.asarray(joint.axis, q.dtype) * q)
 
 
 def _motion_to_child(rot, r, m):
     """``X m``: a parent-frame twist ``m = [v; w]`` in the child frame."""
     v, w = m[:3], m[3:]
-    return jnp.concatenate([rot.T @ (v + jnp.cross(w, r)), rot.T @ w])
+    return jnp.concatenate([_mul(rot.T, v + jnp.cross(w, r)), _mul(rot.T, w)])
 
 
 def _force_to_parent(rot, r, f):
     """``X^T f``: a child-frame wrench ``[f; n]`` (at the child origin) in the parent frame."""
-    force = rot @ f[:3]
-    return jnp.concatenate([force, rot @ f[3:] + jnp.cross(r, force)])
+    force = _mul(rot, f[:3])
+    return jnp.concatenate([force, _mul(rot, f[3:]) + jnp.cross(r, force)])
 
 
 def _motion_matrix(rot, r):
     """The 6x6 ``X`` of ``_motion_to_child``: ``[[R^T, -R^T S(r)], [0, R^T]]``."""
     rt = rot.T
-    return jnp.block([[rt, -rt @ skew(r)], [jnp.zeros_like(rt), rt]])
+    return jnp.block([[rt, -_mul(rt, skew(r))], [jnp.zeros_like(rt), rt]])
 
 
 def _joint_motion(joint, dtype):
@@ -146,7 +160,7 @@ def rigid_inertia(mass, com, inertia):
     ``com`` and inertia ``inertia`` about it: ``[[m I, -m S(c)], [m S(c), I_c - m S(c)^2]]``
     (Fossen's M_RB with r_g, (2.17))."""
     s = skew(com)
-    return block_diag_inertia(mass, inertia - mass * (s @ s)) + jnp.block(
+    return block_diag_inertia(mass, inertia - mass * _mul(s, s)) + jnp.block(
         [[jnp.zeros((3, 3), s.dtype), -mass * s], [mass * s, jnp.zeros((3, 3), s.dtype)]])
 
 
@@ -158,7 +172,7 @@ def _forward_kinematics(model: Model, zeta):
     dtype = zeta.dtype
     if st.base == "floating":
         r_v = body_to_inertial_rotation(zeta[3:6])
-        down, v_c = [r_v[2]], [r_v.T @ p.current]
+        down, v_c = [r_v[2]], [_mul(r_v.T, p.current)]
     else:
         down, v_c = [jnp.asarray([0.0, 0.0, 1.0], dtype)], [p.current]
     placements = []
@@ -166,8 +180,8 @@ def _forward_kinematics(model: Model, zeta):
         rot, r = _placement(model, j, zeta[nb0 + j])
         parent = st.parents[j]
         placements.append((rot, r))
-        down.append(rot.T @ down[parent])
-        v_c.append(rot.T @ v_c[parent])
+        down.append(_mul(rot.T, down[parent]))
+        v_c.append(_mul(rot.T, v_c[parent]))
     return placements, down, v_c
 
 
@@ -194,10 +208,10 @@ def _hydro_wrench(model: Model, i: int, nu_r):
     return jnp.concatenate([force, jnp.cross(c, force)])
 
 
-def _body_wrench(model: Model, i: int, nu, acc, down, v_c):
-    """Left-hand-side wrench of body ``i`` at its origin, body axes (module docstring)."""
+def _body_wrench(model: Model, i: int, m_rb, nu, acc, down, v_c):
+    """Left-hand-side wrench of body ``i`` at its origin, body axes (module docstring), with
+    ``m_rb`` its ``rigid_inertia``."""
     p = model.params
-    m_rb = rigid_inertia(p.mass[i], p.com[i], p.inertia[i])
     m_a = p.added_mass[i]
     current = jnp.concatenate([v_c, jnp.zeros_like(v_c)])
     nu_r = nu - current
@@ -206,9 +220,9 @@ def _body_wrench(model: Model, i: int, nu, acc, down, v_c):
     buoyancy = p.rho * p.volume[i] * p.gravity * down
     restoring = -jnp.concatenate([weight - buoyancy,
                                   jnp.cross(p.com[i], weight) - jnp.cross(p.cob[i], buoyancy)])
-    return ((m_rb + m_a) @ acc + m_a @ w_x_vc                              # (2.19)-(2.20)
-            + spatial_force_cross(nu, m_rb @ nu)                           # C_RB(nu) nu, (2.21)
-            + spatial_force_cross(nu_r, m_a @ nu_r)                        # C_A(nu_r) nu_r
+    return (_mul(m_rb + m_a, acc) + _mul(m_a, w_x_vc)                      # (2.19)-(2.20)
+            + spatial_force_cross(nu, _mul(m_rb, nu))                      # C_RB(nu) nu, (2.21)
+            + spatial_force_cross(nu_r, _mul(m_a, nu_r))                   # C_A(nu_r) nu_r
             + _hydro_wrench(model, i, nu_r)                                # (2.28)-(2.32)
             + restoring)                                                   # (2.36)
 
@@ -219,14 +233,23 @@ def _motion_cross(m, s):
                             jnp.cross(m[3:], s[3:])])
 
 
-def _rnea(model: Model, zeta, xi, xi_dot, y=None):
-    """``M xi_dot + h(zeta, xi)`` (n_dof,): recursive Newton-Euler (module docstring); with a
-    second velocity ``y``, ``M xi_dot + C(zeta, xi) y + D + G + H_c`` (``nominal_torque``)."""
+def _rigid_inertias(model: Model):
+    """Per body its spatial rigid-body inertia ``M_RB,i`` (6, 6) about its origin (``None`` for a
+    body that never moves: the fixed base), once for the CRBA and the RNEA of one call."""
+    st, p = model.structure, model.params
+    return [rigid_inertia(p.mass[i], p.com[i], p.inertia[i]) if i in st.moving_bodies else None
+            for i in range(st.n_bodies)]
+
+
+def _rnea(model: Model, kinematics, m_rb, xi, xi_dot, y=None):
+    """``M xi_dot + h(zeta, xi)`` (n_dof,): recursive Newton-Euler (module docstring) on the
+    ``_forward_kinematics`` of ``zeta`` and the ``_rigid_inertias``; with a second velocity
+    ``y``, ``M xi_dot + C(zeta, xi) y + D + G + H_c`` (``nominal_torque``)."""
     st = model.structure
     p = model.params
     nb0 = _n_base(st)
-    dtype = zeta.dtype
-    placements, down, v_c = _forward_kinematics(model, zeta)
+    dtype = xi.dtype
+    placements, down, v_c = kinematics
     zero6 = jnp.zeros(6, dtype)
     nu = [xi[:6] if nb0 else zero6]
     acc = [xi_dot[:6] if nb0 else zero6]
@@ -250,11 +273,11 @@ def _rnea(model: Model, zeta, xi, xi_dot, y=None):
         if i not in st.moving_bodies:
             wrench.append(zero6)
             continue
-        f = _body_wrench(model, i, nu[i], acc[i], down[i], v_c[i])
+        f = _body_wrench(model, i, m_rb[i], nu[i], acc[i], down[i], v_c[i])
         if y is not None:  # C(nu) u = u x* (M nu), (2.21): the part of u that is not nu
             nu_r = nu[i] - jnp.concatenate([v_c[i], jnp.zeros_like(v_c[i])])
-            m_rb = rigid_inertia(p.mass[i], p.com[i], p.inertia[i])
-            f = f + spatial_force_cross(u[i] - nu[i], m_rb @ nu[i] + p.added_mass[i] @ nu_r)
+            f = f + spatial_force_cross(u[i] - nu[i], _mul(m_rb[i], nu[i])
+                                          + _mul(p.added_mass[i], nu_r))
         wrench.append(f)
     tau = [None] * st.n_joints
     for j in reversed(range(st.n_joints)):
@@ -266,25 +289,23 @@ def _rnea(model: Model, zeta, xi, xi_dot, y=None):
     return jnp.concatenate(parts) if parts else jnp.zeros(0, dtype)
 
 
-def _crba(model: Model, zeta):
-    """M (n_dof, n_dof) by the composite-rigid-body algorithm, rigid + added inertia."""
+def _crba(model: Model, placements, m_rb, dtype):
+    """M (n_dof, n_dof) by the composite-rigid-body algorithm, rigid + added inertia, on the
+    joint placements of ``_forward_kinematics`` and the ``_rigid_inertias``."""
     st, p = model.structure, model.params
     nb0 = _n_base(st)
     n = st.n_dof
-    dtype = zeta.dtype
-    placements, _, _ = _forward_kinematics(model, zeta)
     xs = [_motion_matrix(rot, r) for rot, r in placements]
-    comp = [rigid_inertia(p.mass[i], p.com[i], p.inertia[i]) + p.added_mass[i]
-            if i in st.moving_bodies else jnp.zeros((6, 6), dtype)
+    comp = [m_rb[i] + p.added_mass[i] if m_rb[i] is not None else jnp.zeros((6, 6), dtype)
             for i in range(st.n_bodies)]
     for j in reversed(range(st.n_joints)):
-        comp[st.parents[j]] = comp[st.parents[j]] + xs[j].T @ comp[j + 1] @ xs[j]
+        comp[st.parents[j]] = comp[st.parents[j]] + _mul(xs[j].T, _mul(comp[j + 1], xs[j]))
     mass = [[None] * n for _ in range(n)]  # entries (scalars) or None above the diagonal
     for j, joint in enumerate(st.joints):
         k = joint.coordinate_axis
         offset = 3 if joint.kind == "revolute" else 0
         f = comp[j + 1][:, offset + k] if k is not None else \
-            comp[j + 1] @ _joint_motion(joint, dtype)
+            _mul(comp[j + 1], _joint_motion(joint, dtype))
         body = j + 1
         col = nb0 + j
         mass[col][col] = _project(joint, f)
@@ -312,25 +333,57 @@ def _crba(model: Model, zeta):
     return jnp.stack(rows) if n else jnp.zeros((0, 0), dtype)
 
 
+def _shared(model: Model, zeta):
+    """``(kinematics, m_rb)``: ``_forward_kinematics`` and ``_rigid_inertias``, computed once
+    for the CRBA and the RNEA of one call."""
+    return _forward_kinematics(model, zeta), _rigid_inertias(model)
+
+
+def _mass(model: Model, zeta):
+    kinematics, m_rb = _shared(model, zeta)
+    return _crba(model, kinematics[0], m_rb, zeta.dtype)
+
+
+def _torque(model: Model, zeta, xi, xi_dot, y=None):
+    return _rnea(model, *_shared(model, zeta), xi, xi_dot, y)
+
+
+def _mass_and_bias(model: Model, zeta, xi):
+    """``(M, h)``: the CRBA and the RNEA at ``xi_dot = 0`` on one forward kinematics and one set
+    of body inertias."""
+    kinematics, m_rb = _shared(model, zeta)
+    return (_crba(model, kinematics[0], m_rb, zeta.dtype),
+            _rnea(model, kinematics, m_rb, xi, jnp.zeros_like(xi)))
+
+
 @jax.jit
 def mass_matrix(model: Model, zeta):
     """M(zeta) (n_dof, n_dof): rigid-body plus added inertia, symmetric positive definite."""
     _check(model, zeta=zeta)
-    return _crba(model, zeta)
+    return _mass(model, zeta)
 
 
 @jax.jit
 def bias_forces(model: Model, zeta, xi):
     """``h(zeta, xi) = C xi + D + G + H_c`` (n_dof,): everything but ``M xi_dot`` in (2.38)."""
     _check(model, zeta=zeta, xi=xi)
-    return _rnea(model, zeta, xi, jnp.zeros_like(xi))
+    return _torque(model, zeta, xi, jnp.zeros_like(xi))
+
+
+@jax.jit
+def mass_matrix_and_bias(model: Model, zeta, xi):
+    """``(M(zeta), h(zeta, xi))`` of (2.38), equal to ``mass_matrix`` and ``bias_forces`` but in
+    one pass: the forward kinematics (joint placements, gravity and current in body axes) and
+    the body inertias computed once and shared by the CRBA and the RNEA."""
+    _check(model, zeta=zeta, xi=xi)
+    return _mass_and_bias(model, zeta, xi)
 
 
 @jax.jit
 def inverse_dynamics(model: Model, zeta, xi, xi_dot):
     """tau (n_dof,) that produces ``xi_dot``: ``M xi_dot + h(zeta, xi)`` (2.38), by RNEA."""
     _check(model, zeta=zeta, xi=xi, xi_dot=xi_dot)
-    return _rnea(model, zeta, xi, xi_dot)
+    return _torque(model, zeta, xi, xi_dot)
 
 
 def nominal_torque(model: Model, zeta, xi, y, a):
@@ -345,7 +398,7 @@ def nominal_torque(model: Model, zeta, xi, y, a):
     ``alpha_i = X_i alpha_p + S_i a_i + (X_i u_p) x (S_i dq_i)``. At ``y = xi`` it is
     ``inverse_dynamics``."""
     _check(model, zeta=zeta, xi=xi, y=y, a=a)
-    return _rnea(model, zeta, xi, a, y)
+    return _torque(model, zeta, xi, a, y)
 
 
 def _body_poses(model: Model, zeta):
@@ -434,8 +487,7 @@ def end_effector_jacobian_dot_xi(model: Model, zeta, xi):
 
 
 def _forward(model: Model, zeta, xi, tau, f_ee=None):
-    mass = _crba(model, zeta)
-    bias = _rnea(model, zeta, xi, jnp.zeros_like(xi))
+    mass, bias = _mass_and_bias(model, zeta, xi)
     if f_ee is not None:
         tau = tau + _tool_jacobian(model, zeta)[1].T @ f_ee  # J^T f_ee, (2.38)
     return cholesky_solve(mass, tau - bias) if model.structure.n_dof else tau
@@ -460,7 +512,7 @@ def forward_dynamics(model: Model, zeta, xi, tau, f_ee=None):
 def kinetic_energy(model: Model, zeta, xi):
     """``0.5 xi^T M xi``, rigid plus added mass (J)."""
     _check(model, zeta=zeta, xi=xi)
-    return 0.5 * xi @ _crba(model, zeta) @ xi
+    return 0.5 * xi @ _mass(model, zeta) @ xi
 
 
 def _rates(model: Model, zeta, xi):

@@ -197,6 +197,29 @@ def test_vehicle_alone_is_fossen_term_by_term(rng):
 # physics oracles
 # ---------------------------------------------------------------------------------------------
 
+@jax.jit
+def _one_pass_and_separate(model, zeta, xi, tau):
+    """``mass_matrix_and_bias`` and, in the same compilation, the separate ``mass_matrix`` and
+    ``bias_forces`` and ``M^-1 (tau - h)`` beside ``forward_dynamics``."""
+    mass, bias = chain.mass_matrix_and_bias(model, zeta, xi)
+    ref_mass, ref_bias = chain.mass_matrix(model, zeta), chain.bias_forces(model, zeta, xi)
+    return ((mass, bias, chain.forward_dynamics(model, zeta, xi, tau)),
+            (ref_mass, ref_bias, jnp.linalg.solve(ref_mass, tau - ref_bias)))
+
+
+@pytest.mark.parametrize("n, base, tree", [(1, "floating", False), (3, "fixed", True)])
+def test_mass_matrix_and_bias_equals_the_two_separate_passes(rng, n, base, tree):
+    """One pass (kinematics shared by the CRBA and the RNEA) gives ``mass_matrix`` and
+    ``bias_forces`` (M, h), and ``forward_dynamics`` (built on it) their solve, to 1e-12 on
+    random models in water with a current: a floating base, a fixed base with a tree."""
+    model = random_model(rng, n, base=base, water=True, tree=tree)
+    for _ in range(3):
+        zeta, xi, tau = random_state(rng, model.structure)
+        ours, ref = _one_pass_and_separate(model, zeta, xi, tau)
+        for a, b in zip(ours, ref):
+            _close(a, b, rel=1e-12)
+
+
 ORACLE_MODELS = [(1, "floating", False), (2, "fixed", False)]  # (n, base, tree), in water
 
 
