@@ -8,7 +8,7 @@ divergence flag and time, and per task:
 - joint (Sec. 3.4.2): total ISE = sum over the nine coordinates (m^2 s and rad^2 s added as in
   the reproduce report); joint ISE (q1..q3);
 - triangle (Sec. 4.2.4): total ISE = sum over the end-effector's x, y, z (m^2 s);
-- force (Sec. 4.3.3): the error is ``[x, y, z (approach, t < 10 s), 200 N - f_n (hold, t >= 10
+- force (Sec. 4.3.3): the error is ``[x, y, z (approach, t < 10 s), f_d - f_n (hold, t >= 10
   s)]`` (``scenarios.force_task_error``); total ISE is weighted, ``m^2 s + ISE_f / k^2`` (k =
   1e4 N/m, the plane's stiffness: a force error counted as the depth error that produces it).
   Besides it, in the units a force-control study uses: the hold-phase force ISE ``ISE_f``
@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxuvms.control.references import FORCE_TASK_APPROACH
+from jaxuvms.control.references import FORCE_TASK_APPROACH, FORCE_TASK_FORCE
 from jaxuvms.reports.figures import pyplot
 from jaxuvms.studies.constants import COORDINATES  # the nine inputs' names (tau, RMS effort)
 from jaxuvms.studies.models import BASE_COORDINATES
@@ -130,6 +130,13 @@ def member_columns(result: dict, name: str) -> dict:
 _NUMBERS = {3: "three", 4: "four", 9: "nine"}
 
 
+def force_setpoint(task) -> float:
+    """The normal force ``f_d`` (N) the force task holds: a model's (``ModelTask.describe``),
+    else the seed's 200 N (Sec. 4.3.3)."""
+    described = task.describe() if hasattr(task, "describe") else {}
+    return float(described.get("f_d", FORCE_TASK_FORCE))
+
+
 def ise_units(task) -> dict:
     """Units of the summary's quantities for ``task``."""
     squared = list(dict.fromkeys(f"{u}^2 s" for u in task.units))
@@ -142,13 +149,15 @@ def ise_units(task) -> dict:
                    f"{c} {w:g}" for c, w in zip(task.coordinates, task.total_weights())) + ")")
     units = {"ise": ise, "rms_effort": "N or N m (total: sqrt of the sum of squares)"}
     if task.name == "force":
+        f_d = force_setpoint(task)
         units.update({
             "ise_total": "m^2 s: ISE_x + ISE_y + ISE_z(approach) + ISE_f / k^2, k = 1e4 N/m "
                          "(the plane's stiffness): a force error counted as the depth error "
                          "that produces it",
-            "ise_f_n_hold": "N^2 s, normal-force error 200 N - f_n over the hold (t >= 10 s)",
+            "ise_f_n_hold": f"N^2 s, normal-force error {f_d:g} N - f_n over the hold "
+                            f"(t >= {FORCE_TASK_APPROACH:g} s)",
             "rms_force_error_hold": "N, sqrt(ise_f_n_hold / hold_time_s)",
-            "max_force_error_hold": "N, max |200 N - f_n| over the hold",
+            "max_force_error_hold": f"N, max |{f_d:g} N - f_n| over the hold",
             "rms_tangential_error": "m, sqrt((ISE_x + ISE_y) / duration)",
         })
     return units
@@ -221,6 +230,7 @@ def summarize(result: dict) -> dict:
         out["model"] = result["manifest"]["model"]
     if task.name == "force":
         out["hold_time_s"] = hold_time(config)
+        out["force_setpoint_N"] = force_setpoint(task)
     return out
 
 
@@ -315,7 +325,8 @@ def _markdown(s: dict, figures: list) -> str:
         lines += [
             "Error entries: end-effector x and y against the reference over the whole run, z "
             f"during the approach (t < {FORCE_TASK_APPROACH:g} s), and the normal-force error "
-            f"200 N - f_n over the hold (t >= {FORCE_TASK_APPROACH:g} s, {s['hold_time_s']:g} s "
+            f"{s.get('force_setpoint_N', FORCE_TASK_FORCE):g} N - f_n over the hold "
+            f"(t >= {FORCE_TASK_APPROACH:g} s, {s['hold_time_s']:g} s "
             "here). The total ISE is **weighted**: " + s["units"]["ise_total"] + ". The force "
             "table below gives the force error in N: the hold-phase ISE_f (N^2 s), the RMS "
             "force error sqrt(ISE_f / hold time) and the max force error over the hold; both "

@@ -227,3 +227,16 @@ def test_run_sweep_takes_only_a_task_built_for_its_model_and_task(rov):
                   task=tri)
     with pytest.raises(ValueError, match=r"task: a ModelTask is for a model's sweep"):
         run_sweep(SweepConfig(task="triangle", members=2, duration=0.01), task=tri)
+
+
+def test_the_force_report_names_the_models_setpoint():
+    """The sweep report's force error is f_d - f_n with the task's own f_d: 200 N on the seed,
+    FC.params_for's on a model (not the seed's 200 N)."""
+    from jaxuvms.reports.sweep import force_setpoint, ise_units
+    from jaxuvms.studies.scenarios import get_task
+
+    task = model_task(model_io.load("bluerov2-alpha5"), "force")
+    assert force_setpoint(get_task("force")) == 200.0
+    assert force_setpoint(task) == pytest.approx(task.describe()["f_d"])
+    assert force_setpoint(task) != 200.0
+    assert f"{force_setpoint(task):g} N - f_n" in ise_units(task)["ise_f_n_hold"]
