@@ -119,7 +119,8 @@ def test_cluster_sweep_equals_the_one_process_sweep(tmp_path, env, straight, n):
     assert chunk_files(out) == [f"chunk_{c:06d}.npz" for c in range(5)]
     for i, text in enumerate(texts):  # process i ran the chunks c % n == i, only process 0
         mine = len(range(i, 5, n))     # wrote the report
-        assert f"chunk {mine}/{mine}," in text and f"chunk {mine + 1}/" not in text, text
+        assert f"sweep BS: {mine}/{mine} chunks," in text, text  # progress lines
+        assert f"sweep BS: {mine + 1}/" not in text, text
         assert ("\n  wrote " in text) == (i == 0), text
     assert f"process 1 of {n} wrote its chunks; process 0 merges them" in texts[1]
 
@@ -171,7 +172,7 @@ def test_killed_process_leaves_its_chunks_and_resume_completes(tmp_path, env, st
         ran = [len([c for c in missing if c % 2 == i]) for i in range(2)]
     for text, n in zip(texts, ran):
         assert "warning" not in text, text  # no saved chunk was damaged
-        assert (f"chunk {n}/{n}," in text) if n else "chunk " not in text, text
+        assert (f"sweep BS: {n}/{n} chunks," in text) if n else " chunks," not in text, text
     assert_same(members(out), straight)
 
 
