@@ -37,6 +37,7 @@ from jaxuvms.hardware.protocol import MAX_ID, ValueRangeError
 
 MODES = ("open", "pid", "nn", "torque")  # == jaxuvms.control.bench.MODES (checked in tests)
 MAX_DURATION_S = 3600.0  # == jaxuvms.hardware.loop.MAX_DURATION_S (checked in tests)
+EXCITATIONS = ("trajectory", "steps")  # == jaxuvms.hardware.loop.EXCITATIONS (checked in tests)
 
 
 
@@ -138,7 +139,7 @@ def cmd_hardware(args, stop: threading.Event) -> int:
 
     config = LoopConfig(mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                         servo_ids=tuple(args.ids), joint_range_rad=args.joint_range_rad,
-                        max_failed_cycles=args.max_failed_cycles)
+                        max_failed_cycles=args.max_failed_cycles, excitation=args.excitation)
     try:
         config.validate()
     except ValueError as exc:
@@ -251,6 +252,10 @@ def add_hardware_parser(subparsers) -> None:
     p.add_argument("--duration", type=number(0, MAX_DURATION_S, low_open=True, unit="s"),
                    default=20.0, help="seconds, at most one hour (default 20, the Chapter 5 "
                                       "trajectory)")
+    p.add_argument("--excitation", choices=EXCITATIONS, default="trajectory",
+                   help="the reference: the Chapter 5 trajectory (default), or steps of the "
+                        "goal for identification (`jaxuvms identify bench`: levels within 30 "
+                        "deg of the trajectory's start, each held 0.5 s, the same every run)")
     p.add_argument("--rate", type=number(0, low_open=True, unit="Hz"), default=16.0,
                    help="loop rate in Hz (default 16 as in the dissertation), at most what "
                         "the wire carries: baud rate / (10 bits x 100 bytes a cycle, 116 in "

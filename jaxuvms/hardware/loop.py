@@ -95,6 +95,11 @@ CSV_NAME = "samples.csv"
 SUMMARY_NAME = "summary.json"
 MAX_DURATION_S = 3600.0  # one hour; the reference table and the log grow with the cycles
 BITS_PER_BYTE = 10  # start, 8 data bits, stop
+# The reference a run follows: the Chapter 5 trajectory, or an identification excitation.
+EXCITATIONS = ("trajectory", "steps")
+STEP_DWELL_S = 0.5  # s each level of the steps excitation is held
+STEP_AMPLITUDE_RAD = math.radians(30.0)  # its levels lie within this of the trajectory's start
+STEP_SEED = 20  # its levels' draw (numpy default_rng): every steps run is the same
 
 
 class LoopFault(DynamixelError):
@@ -118,11 +123,15 @@ class LoopConfig:
     overtravel_rad: float = math.radians(5.0)
     max_failed_cycles: int = 3
     read_load: bool = True
+    excitation: str = "trajectory"
 
     def validate(self) -> "LoopConfig":
         """Raise :class:`ValueRangeError` naming the option and its allowed range."""
         if self.mode not in MODES:
             raise ValueRangeError(f"mode = {self.mode!r} is unknown; allowed {', '.join(MODES)}")
+        if self.excitation not in EXCITATIONS:
+            raise ValueRangeError(f"excitation = {self.excitation!r} is unknown; allowed "
+                                  f"{', '.join(EXCITATIONS)}")
         if not self.rate_hz > 0 or not math.isfinite(self.rate_hz):
             raise ValueRangeError(f"rate = {self.rate_hz} Hz is out of range; allowed > 0 Hz")
         if not 0 < self.duration_s <= MAX_DURATION_S:
@@ -292,9 +301,31 @@ def _reference_chunk(first_k, rate_hz: float) -> BenchReference:
     return jax.vmap(lambda k: bench_reference(k, rate_hz))(first_k + jnp.arange(REFERENCE_CHUNK))
 
 
-def reference_table(n_samples: int, rate_hz: float, dtype) -> BenchReference:
-    """``bench_reference(k, rate_hz)`` for k = 0 .. n_samples - 1, as host arrays (n, 4),
-    computed before the run so a cycle only indexes it."""
+def step_reference(n_samples: int, rate_hz: float, dtype) -> BenchReference:
+    """The ``steps`` excitation for samples k = 0 .. n_samples - 1, host arrays (n, 4): each
+    joint's goal held for ``STEP_DWELL_S`` (rounded to whole samples, at least one) at levels
+    drawn uniformly within ``STEP_AMPLITUDE_RAD`` of the trajectory's start (Sec. 5.5.1's
+    q_s), independently per joint and level (seed ``STEP_SEED``), reference velocity 0.
+
+    Made for identification: steps of every size up to twice the amplitude make the servo run
+    at its speed limit (back EMF, viscous friction), approach the goal on its compliance slope
+    and stick within its friction band, at poses over a 60 deg range per joint (gravity).
+    """
+    dwell = max(1, round(STEP_DWELL_S * rate_hz))
+    start = np.asarray(bench_reference(0, rate_hz).position, dtype=float)
+    draws = np.random.default_rng(STEP_SEED).uniform(
+        -1.0, 1.0, (-(-n_samples // dwell), N_JOINTS))
+    position = np.repeat(start + STEP_AMPLITUDE_RAD * draws, dwell, axis=0)[:n_samples]
+    return BenchReference(position.astype(dtype), np.zeros_like(position, dtype=dtype))
+
+
+def reference_table(n_samples: int, rate_hz: float, dtype,
+                    excitation: str = "trajectory") -> BenchReference:
+    """The reference of samples k = 0 .. n_samples - 1, as host arrays (n, 4), computed
+    before the run so a cycle only indexes it: ``bench_reference(k, rate_hz)`` (the
+    ``trajectory``), or ``step_reference`` (``steps``)."""
+    if excitation == "steps":
+        return step_reference(n_samples, rate_hz, dtype)
     chunks = [_reference_chunk(first, float(rate_hz))
               for first in range(0, n_samples, REFERENCE_CHUNK)]
     return BenchReference(*(np.concatenate([np.asarray(getattr(c, name), dtype) for c in chunks])
@@ -640,7 +671,8 @@ def run_loop(bus: ServoBus, config: LoopConfig, out_dir: Path | str, *,
     tic = time.perf_counter()
     controller = (controller if controller is not None
                   else jitted_compensator(config.mode, config.rate_hz))
-    refs = reference_table(config.n_cycles, config.rate_hz, controller.dtype)
+    refs = reference_table(config.n_cycles, config.rate_hz, controller.dtype,
+                           config.excitation)
     summary: dict = {**(extra or {}), "config": asdict(config), "compensator": controller.name,
                      "dtype": controller.dtype.name, "planned_cycles": config.n_cycles,
                      "warmup_s": time.perf_counter() - tic,

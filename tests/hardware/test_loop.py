@@ -364,7 +364,9 @@ def test_bad_configuration_names_the_option_and_range():
              ("duration", dict(duration_s=-1.0)),
              (r"duration = inf s is out of range; allowed \(0, 3600\] s",
               dict(duration_s=math.inf)),
-             (r"duration = 1e\+12 s is out of range", dict(duration_s=1e12))]
+             (r"duration = 1e\+12 s is out of range", dict(duration_s=1e12)),
+             (r"excitation = 'chirp' is unknown; allowed trajectory, steps",
+              dict(excitation="chirp"))]
     for match, kwargs in cases:
         with pytest.raises(ValueError, match=match):
             LoopConfig(**kwargs).validate()
@@ -523,6 +525,28 @@ def test_cli_modes_are_the_compensator_modes():
 
     assert cli.MODES == MODES
     assert cli.MAX_DURATION_S == loop.MAX_DURATION_S
+    assert cli.EXCITATIONS == loop.EXCITATIONS
+
+
+def test_steps_excitation_holds_levels_near_the_trajectory_start(tmp_path):
+    """``--excitation steps``: levels held STEP_DWELL_S (8 samples at 16 Hz) within
+    STEP_AMPLITUDE_RAD of Sec. 5.5.1's q_s, every joint stepping at each level change, zero
+    reference velocity, the same table every time; the open loop writes it as the goals."""
+    from jaxuvms.control.bench import bench_reference
+    from jaxuvms.hardware import loop
+
+    ref = loop.reference_table(20, 16.0, np.float64, "steps")
+    start = np.asarray(bench_reference(0, 16.0).position)
+    levels = ref.position[::8]
+    assert np.all(ref.position == np.repeat(levels, 8, axis=0)[:20])
+    assert np.all(np.abs(levels - start) <= loop.STEP_AMPLITUDE_RAD)
+    assert np.all(np.abs(np.diff(levels, axis=0)) > 0) and np.all(ref.velocity == 0)
+    assert np.array_equal(ref.position, loop.step_reference(20, 16.0, np.float64).position)
+    vbus, port, bus = make_rig()
+    summary = run(bus, port, tmp_path, "open", duration_s=1.25, excitation="steps")
+    assert summary["stop_reason"] == "completed" and summary["config"]["excitation"] == "steps"
+    data = load_samples(tmp_path / CSV_NAME)
+    np.testing.assert_array_equal(joints(data, "ref_pos"), ref.position)
 
 
 def test_rate_bound_is_the_wire_time_of_the_cycle_traffic(tmp_path):
