@@ -46,8 +46,9 @@ def add_cluster_options(parser: argparse.ArgumentParser):
                         "(default %(default)s)")
     g.add_argument("--barrier-timeout", type=number(0, MAX_TIMEOUT, low_open=True, unit="s"),
                    default=DEFAULT_BARRIER_TIMEOUT, metavar="S",
-                   help="how long a process that finished waits for the others (default "
-                        "%(default)s)")
+                   help="how long a process waits for the others at a barrier: one that "
+                        "finished its work, and (tune) one that compiled a program on the "
+                        "sharded ensemble or is about to call it (default %(default)s)")
 
 
 def cluster_request(args) -> dict | None:

@@ -44,7 +44,14 @@ def cmd_tune(args) -> int:
     model = chosen_model(args.model, "float64")  # a bad --model: a usage error, before any work
     named = {} if model is None else {"model": model.structure.name,
                                       "model_sha256": model_digest(model)}
-    try:
+    sharding = None if request is None else member_sharding()
+    held = None
+    if sharding is not None:
+        try:  # a size the devices cannot share evenly, before any work
+            held = len(process_rows(sharding, args.members))
+        except ValueError as exc:
+            raise UsageError(f"--{exc}") from None
+    try:  # the memory check sizes this process's share of the members
         configs = [TuneConfig(controller=c, members=args.members,
                               held_out_members=args.held_out_members, duration=args.duration,
                               iterations=args.iterations, cmaes_budget=args.cmaes_budget,
@@ -52,19 +59,14 @@ def cmd_tune(args) -> int:
                               lbfgs_first_step=args.lbfgs_first_step, cvar=args.cvar,
                               effort_margin=args.effort_margin,
                               polish_iterations=args.polish_iterations,
-                              seed=args.seed, **named).validate()
+                              seed=args.seed, **named).validate(held)
                    for c in controllers]
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out = writable_folder(args.out)
-    sharding = None if request is None else member_sharding()
-    if sharding is not None:
-        try:  # a size the devices cannot share evenly, before any work
-            process_rows(sharding, args.members)
-        except ValueError as exc:
-            raise UsageError(f"--{exc}") from None
     try:
-        done = run_tune(configs, out, resume=args.resume, model=model, sharding=sharding)
+        done = run_tune(configs, out, resume=args.resume, model=model, sharding=sharding,
+                        barrier_timeout=args.barrier_timeout)
     except ValueError as exc:  # e.g. a state file of another configuration
         raise UsageError(str(exc)) from None
     if jax.process_index() != 0:

@@ -34,6 +34,10 @@ sweep whose processes have unequal work cannot promise.
 
 from __future__ import annotations
 
+import hashlib
+import itertools
+import time
+
 from jaxuvms.argtypes import UsageError
 
 MAX_PROCESSES = 1 << 16
@@ -68,12 +72,80 @@ def barrier(name: str, timeout_s: float):
     """Wait until every process of the cluster reaches the barrier ``name``, at most
     ``timeout_s`` seconds (then JAX raises ``JaxRuntimeError`` ``DEADLINE_EXCEEDED``, naming
     the processes that did not arrive)."""
+    _client("barrier").wait_at_barrier(name, int(timeout_s * 1000))
+
+
+def _client(what: str):
     from jax._src import distributed  # the client; JAX exposes no public timed barrier
 
     client = distributed.global_state.client
     if client is None:
-        raise RuntimeError("barrier: this process has not joined a jax.distributed cluster")
-    client.wait_at_barrier(name, int(timeout_s * 1000))
+        raise RuntimeError(f"{what}: this process has not joined a jax.distributed cluster")
+    return client
+
+
+_MEETINGS = itertools.count()  # the programs' barrier ids: every process meets in one order
+
+
+class Program:
+    """``jax.jit(fn)`` compiled ahead (``lower(*args).compile()``) once, by ``compile`` or the
+    first call, for those arguments' shapes; the compiled object is what every call runs (a
+    call with other shapes is refused by JAX, not compiled again).
+
+    On a cluster (``barrier_timeout`` in s, not None) a program that holds a collective must
+    be entered by every process within Gloo's 30 s of the others: the first call on CPU opens
+    a Gloo context whose key-value wait has that fixed limit, which no JAX or XLA option
+    raises (XLA's ``--xla_cpu_collective_timeout_seconds`` bounds the collectives once open,
+    not the context), and one process may still be compiling for minutes when another
+    arrives (seen: ``docs/cluster.md``, "Tuning on a cluster"). So the first call, after the
+    compilation, puts the SHA-256 of the lowered program in the coordination service's
+    key-value store, meets the others at a ``barrier`` (no 30 s limit: ``barrier_timeout``)
+    and refuses a program that differs from another process's (the processes must run one
+    program); and every call meets the others at a barrier first, since between two calls a
+    process may do work of its own of uneven length (an evaluation that only it runs,
+    process 0's files). One process (``barrier_timeout`` None): no barrier, no key, as a
+    plain ``jax.jit``."""
+
+    def __init__(self, fn, name: str, barrier_timeout=None):
+        self.fn, self.name, self.barrier_timeout = fn, name, barrier_timeout
+        self.compiled, self.compile_s, self.digest = None, None, None
+
+    def compile(self, *args) -> float:
+        """Compile for ``args`` (once); the seconds the compilation took (lowering
+        included)."""
+        if self.compiled is None:
+            import jax
+
+            start = time.perf_counter()
+            lowered = jax.jit(self.fn).lower(*args)
+            self.compiled = lowered.compile()
+            self.compile_s = time.perf_counter() - start
+            if self.barrier_timeout is not None:
+                self.digest = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+        return self.compile_s
+
+    def _agree(self, digest: str):
+        import jax
+
+        meeting = f"{self.name} compiled #{next(_MEETINGS)}"
+        client = _client(self.name)
+        client.key_value_set(f"jaxuvms/{meeting}/{jax.process_index()}", digest)
+        barrier(meeting, self.barrier_timeout)
+        differ = [p for p in range(jax.process_count()) if client.blocking_key_value_get(
+            f"jaxuvms/{meeting}/{p}", int(self.barrier_timeout * 1000)) != digest]
+        if differ:
+            raise RuntimeError(f"{self.name}: process {jax.process_index()} compiled another "
+                               f"program than process(es) {differ}; every process must run "
+                               "the same command and versions")
+
+    def __call__(self, *args):
+        self.compile(*args)
+        if self.barrier_timeout is not None:
+            if self.digest is not None:  # the first call: the same program everywhere?
+                self._agree(self.digest)
+                self.digest = None
+            barrier(f"{self.name} call #{next(_MEETINGS)}", self.barrier_timeout)
+        return self.compiled(*args)
 
 
 MEMBERS_AXIS = "members"

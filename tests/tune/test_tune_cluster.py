@@ -14,11 +14,17 @@ unchanged path (no sharding), in a process of its own started beside the cluster
   writes the one-process gains file, process 1 (given its own ``--out``) writes nothing, and
   a ``--resume`` on the shared folder with one iteration more completes to the one-process
   resumed gains;
+- ``studies.cluster.Program``, on 2 processes and a one-all-reduce program: ``-m slow``, a
+  process reaching it 40 s after the other ends a plain ``jax.jit`` by Gloo's 30 s and not a
+  ``Program``; and a program compiled otherwise on one process is refused (``-m slow``
+  too: two processes' start-up alone is 15 s);
 - default suite: tune's cluster options that do not go together and a ``--members`` the
-  devices cannot share are refused before any work (in-process, nothing compiled).
+  devices cannot share are refused before any work, and the memory check sizes a process's
+  share of the members (in-process, nothing compiled).
 
-Each process is ``python -m tests.tune.test_tune_cluster N I PORT OUT MEMBERS`` (``worker``),
-with a deadline, killed in a ``finally``."""
+Each process is ``python -m tests.tune.test_tune_cluster N I PORT OUT MEMBERS`` (``worker``)
+or ``... program N I PORT OUT DELAY KIND`` (``program_worker``), with a deadline, killed in a
+``finally``."""
 
 import sys
 import time
@@ -37,6 +43,9 @@ DEADLINE = 1800  # s for one cluster run: compiles dominate, 15 min did not do a
 SMALL = {"controller": "NN", "held_out_members": 2, "duration": 0.2, "decimation": 10}
 RTOL = 1e-12
 CORNER_RTOL = 1e-11  # the gradient at the defaults, on the penalty's corner (assert_close)
+# s without heartbeats before the coordinator declares a process dead: JAX's 100 s ended every
+# process of three clusters at once here when the shared 2-core machine stalled (load 100)
+HEARTBEAT = 600
 
 
 def worker(argv):
@@ -50,7 +59,8 @@ def worker(argv):
     from jaxuvms.studies.cluster import join, leave, member_sharding
 
     if n > 1:
-        join({"coordinator_address": f"127.0.0.1:{port}", "num_processes": n, "process_id": i})
+        join({"coordinator_address": f"127.0.0.1:{port}", "num_processes": n, "process_id": i,
+              "heartbeat_timeout_seconds": HEARTBEAT})
     import jax.numpy as jnp
 
     from jaxuvms.studies.tuning.config import TuneConfig
@@ -147,16 +157,24 @@ def test_tune_refuses_cluster_options_that_do_not_go_together(tmp_path, capsys, 
     assert not (tmp_path / "out").exists()
 
 
+class FourDevices:
+    """What ``process_rows`` reads of a sharding: a mesh of 4 devices, of which this process
+    holds the first block of rows (process 0 of a 4-process cluster on CPU)."""
+
+    class mesh:
+        size = 4
+
+    @staticmethod
+    def addressable_devices_indices_map(shape):
+        return {"device 0": (slice(0, shape[0] // 4),)}
+
+
 def test_tune_on_a_cluster_refuses_members_the_devices_cannot_share(tmp_path, capsys,
                                                                      monkeypatch):
     """``--members`` not a multiple of the cluster's devices: status 2 naming it, before any
-    work (the cluster faked: ``join`` a no-op, a sharding over 4 devices)."""
+    work (the cluster faked: ``join`` a no-op, ``FourDevices``)."""
     import jaxuvms.cli.tune as tune
     from jaxuvms.cli import main
-
-    class FourDevices:  # what process_rows reads of a sharding before it refuses
-        class mesh:
-            size = 4
 
     monkeypatch.setattr(tune, "join", lambda request: None)
     monkeypatch.setattr(tune, "member_sharding", lambda: FourDevices)
@@ -165,6 +183,46 @@ def test_tune_on_a_cluster_refuses_members_the_devices_cannot_share(tmp_path, ca
                  *cluster_options(1234, 2, 0)]) == 2
     assert ("--members: must be a multiple of the cluster's 4 devices, got 10"
             in capsys.readouterr().err)
+
+
+def test_the_memory_check_sizes_what_a_process_holds(tmp_path, capsys, monkeypatch):
+    """On a cluster each process holds its share of the training members (the member axis is
+    sharded), so the gradient's estimate is that of its rows: 4000 members on 4 devices are
+    sized as 1000, which fit under a limit that 4000 exceed; under a limit below the share
+    the refusal names it. In-process, nothing compiled (a faked 4-device sharding)."""
+    import jaxuvms.cli.tune as tune
+    from jaxuvms import argtypes
+    from jaxuvms.cli import main
+    from jaxuvms.studies.tuning.config import TuneConfig, memory_estimate
+
+    config = TuneConfig(controller="NN", members=4000, held_out_members=2, duration=1.0)
+    share = memory_estimate(config, held_members=1000)["gradient"]
+    assert share == memory_estimate(TuneConfig(controller="NN", members=1000,
+                                               duration=1.0))["gradient"]
+    assert memory_estimate(config)["gradient"] == pytest.approx(4 * share)
+    monkeypatch.setattr(argtypes, "memory_limit", lambda: 2 * share)
+    with pytest.raises(ValueError, match=r"members x duration: the gradient needs .* for 4000 "
+                                         r"members x 1 s"):
+        config.validate()
+    assert config.validate(held_members=1000) is config
+
+    ran = []
+    monkeypatch.setattr(tune, "join", lambda request: None)
+    monkeypatch.setattr(tune, "member_sharding", lambda: FourDevices)
+    monkeypatch.setattr(tune, "run_tune", lambda configs, *a, **k: ran.append(configs) or 1 / 0)
+    argv = ["tune", "--controller", "NN", "--members", "4000", "--duration", "1", "--out",
+            str(tmp_path / "out")]
+    with pytest.raises(ZeroDivisionError):  # reached the work: the share fits
+        main([*argv, *cluster_options(1234, 4, 0)])
+    assert [c.members for c in ran[0]] == [4000]
+    assert main(argv) == 2  # one process holds all 4000: refused
+    assert "for 4000 members x 1 s" in capsys.readouterr().err
+    monkeypatch.setattr(argtypes, "memory_limit", lambda: 0.5 * share)
+    assert main([*argv, *cluster_options(1234, 4, 0)]) == 2
+    err = capsys.readouterr().err
+    assert ("for 4000 members (1000 on this process) x 1 s at decimation 100; use fewer "
+            "--members, more processes or a shorter --duration") in err, err
+    assert len(ran) == 1
 
 
 # ------------------------------------------------------------------ the command, -m slow
@@ -178,7 +236,8 @@ def run_tune_cluster(tmp_path, env, outs, extra, name):
     (``outs[1]``, ``outs[2]``: each process's --out), all at once; the logs."""
     port = free_port()
     argvs = [TUNE + ["--out", str(outs[0]), *extra]] + [
-        TUNE + ["--out", str(outs[1 + i]), *extra, *cluster_options(port, 2, i)]
+        TUNE + ["--out", str(outs[1 + i]), *extra, *cluster_options(port, 2, i),
+                "--heartbeat-timeout", str(HEARTBEAT)]
         for i in range(2)]
     logs = [tmp_path / f"{name}{k}.log" for k in range(3)]
     procs = []
@@ -203,9 +262,6 @@ def assert_same_gains(a, b):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known defect (docs/cluster.md): a process that reaches "
-                   "a compiled program's first collective over 30 s before the other (which is "
-                   "still compiling) is ended by Gloo's key-value timeout; seen in the resume")
 def test_tune_command_on_two_processes(tmp_path, env):
     """2 Adam iterations: the cluster's gains file equals the one-process one and process 1,
     given a folder of its own, writes nothing there; then ``--resume --iterations 3`` on one
@@ -229,5 +285,90 @@ def test_tune_command_on_two_processes(tmp_path, env):
     assert_same_gains(shared, single)
 
 
+# ------------------------------------------------------------------ a program's first call
+
+def program_worker(argv):
+    """Process ``I`` of ``N``: ``c K sum(x)`` over a member axis sharded over the cluster (one
+    all-reduce), x = 0, 1, ..., 4N - 1, c = 1 a host value (as tuning's z); process 1 waits ``DELAY`` s before it compiles (a
+    slower compile); ``KIND``: ``program`` (``studies.cluster.Program``), ``jit`` (a plain
+    ``jax.jit``) or ``differ`` (a ``Program`` whose constant K is another on process 1).
+    Saves the sum to ``OUT_<I>.npy``."""
+    n, i, port, out = int(argv[0]), int(argv[1]), argv[2], argv[3]
+    delay, kind = float(argv[4]), argv[5]
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxuvms.studies.cluster import (
+        Program,
+        global_members,
+        join,
+        leave,
+        member_sharding,
+        process_rows,
+    )
+
+    join({"coordinator_address": f"127.0.0.1:{port}", "num_processes": n, "process_id": i,
+          "heartbeat_timeout_seconds": 10, "shutdown_timeout_seconds": 10})
+    sharding = member_sharding()
+    rows = process_rows(sharding, 4 * n)
+    x = global_members(np.arange(rows.start, rows.stop, dtype=np.float64), sharding, 4 * n)
+    k = 3.0 if kind == "differ" and i == 1 else 2.0
+    if i == 1:
+        time.sleep(delay)
+    fn = (jax.jit if kind == "jit" else lambda f: Program(f, "test sum", 120))(
+        lambda c, x: c * k * jnp.sum(x))
+    np.save(f"{out}_{i}.npy", np.asarray(fn(np.asarray(1.0), x)))
+    leave()
+
+
+def run_programs(tmp_path, env, n, delay, kind):
+    """``program_worker`` on ``n`` processes; (exit codes, logs, sums or None)."""
+    port = free_port()
+    env = {**env, "PYTHONPATH": str(ROOT)}
+    procs = []
+    try:
+        procs = [start(["program", str(n), str(i), str(port), str(tmp_path / "sum"), str(delay),
+                        kind], tmp_path / f"p{i}.log", env, module="tests.tune.test_tune_cluster")
+                 for i in range(n)]
+        codes = finish(procs, time.monotonic() + 240)
+    finally:
+        kill(procs)
+    logs = "\n".join((tmp_path / f"p{i}.log").read_text() for i in range(n))
+    sums = [np.load(tmp_path / f"sum_{i}.npy") if (tmp_path / f"sum_{i}.npy").exists() else None
+            for i in range(n)]
+    return codes, logs, sums
+
+
+@pytest.mark.slow  # 2 processes: 15 s at load 4, 36 s at load 20
+def test_a_program_compiled_otherwise_on_one_process_is_refused(tmp_path, env):
+    """Two processes whose programs differ (another constant on process 1): each names the
+    other after compiling, before any call."""
+    codes, logs, sums = run_programs(tmp_path, env, 2, 0, "differ")
+    assert codes[0] != 0 and codes[1] != 0, logs
+    assert "test sum: process 0 compiled another program than process(es) [1]" in logs, logs
+    assert "test sum: process 1 compiled another program than process(es) [0]" in logs, logs
+    assert sums == [None, None]
+
+
+@pytest.mark.slow  # 2 x 2 processes, one waiting 40 s: 173 s at load 20
+def test_a_program_waits_for_a_process_compiling_over_gloo_s_30_s(tmp_path, env):
+    """Process 1 reaches the program 40 s after process 0. A plain ``jax.jit`` enters the
+    all-reduce at once and Gloo ends process 0 after its 30 s (the defect seen in the tune
+    command: ``docs/cluster.md``); a ``Program`` waits at the barrier and both return the sum
+    2 (0 + 1 + ... + 7) = 56."""
+    for kind in ("jit", "program"):
+        (tmp_path / kind).mkdir()
+    codes, logs, _ = run_programs(tmp_path / "jit", env, 2, 40, "jit")
+    assert codes[0] != 0 and "DEADLINE_EXCEEDED" in logs, logs
+    codes, logs, sums = run_programs(tmp_path / "program", env, 2, 40, "program")
+    assert codes == [0, 0], logs
+    assert [float(s) for s in sums] == [56.0, 56.0]
+
+
 if __name__ == "__main__":
-    worker(sys.argv[1:])
+    if sys.argv[1] == "program":
+        program_worker(sys.argv[2:])
+    else:
+        worker(sys.argv[1:])

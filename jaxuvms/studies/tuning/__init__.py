@@ -138,9 +138,14 @@ CMA-ES run unchanged and identically on every process; only process 0 writes the
 (``state.save_state``) and the run's files (``jaxuvms.cli.tune``), and ``--resume`` reads them
 on every process (a shared ``--out``). The sum over members is reduced in another order than
 on one process, so the loss and gradient agree with the one-process ones to rounding
-(``tests/tune/test_tune_cluster.py``: 1e-12 relative), not bit for bit. The held-out
-evaluation is not sharded: every process runs it whole. ``members`` must be a multiple of the
-cluster's devices.
+(``tests/tune/test_tune_cluster.py``: 1e-12 relative), not bit for bit. Each program on the
+sharded ensemble (the defaults' reference, the forward loss, the gradient) is a
+``studies.cluster.Program``: compiled ahead once, checked to be the same program on every
+process, then the processes meet at the coordination service's barrier (``--barrier-timeout``)
+before its first and every later call, so no process enters a collective while another is
+still compiling (Gloo's 30 s limit). The held-out evaluation is not sharded: every process
+runs it whole, without collectives. ``members`` must be a multiple of the cluster's devices;
+the memory check sizes a process's share of them.
 
 Cost is counted in forward-rollout equivalents: one evaluation of the ensemble loss (all
 members) is 1; one gradient evaluation is ``grad_cost_ratio`` = (time of value-and-gradient) /

@@ -12,13 +12,10 @@ from jaxuvms.studies.progress import compiling
 
 
 def _compiled_in(fn, z, label: str, log: bool) -> float:
-    """Seconds of the first call (compile + one evaluation) minus a second call's; the first
+    """Seconds of ``fn.compile(z)`` (a ``objective.CompiledLoss``: compiled ahead, once),
     shown as a compilation (``jaxuvms.studies.progress``)."""
-    start = time.perf_counter()
     with compiling(label, enabled=log):
-        jax.block_until_ready(fn(z))
-    first = time.perf_counter() - start
-    return first - _once(fn, z)
+        return fn.compile(z)
 
 
 def _once(fn, z) -> float:
@@ -28,7 +25,8 @@ def _once(fn, z) -> float:
 
 
 def measure_cost_ratio(fwd, grad, z, repeats=5, name: str = "", log: bool = True) -> dict:
-    """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio.
+    """Median wall time of the compiled forward loss and value-and-gradient at z, and the ratio;
+    ``fwd`` and ``grad`` are ``objective.compiled_functions``'s, compiled here first.
 
     The two are timed alternately (forward, gradient, forward, ...), so a change of the
     machine's load during the measurement falls on both. The two compilations are shown as

@@ -83,37 +83,46 @@ def field_number(name: str):
     return number(low, high, **options)
 
 
-def memory_estimate(config) -> dict:
-    """Estimated bytes of the largest buffers of a run of ``config``, before anything compiles.
+def memory_estimate(config, held_members=None) -> dict:
+    """Estimated bytes of the largest buffers of a run of ``config`` on this process, before
+    anything compiles.
 
     ``gradient``: the checkpointed value-and-gradient keeps per training member one step's
     residuals and one carry per sample block plus, inside the block being differentiated, one
-    per step (README, ``closed_loop``): ``members (GRADIENT_MEMBER_BYTES + (n_steps /
-    decimation + decimation) GRADIENT_SLOT_BYTES)``. ``samples``: a held-out evaluation keeps
-    every member's sampled trajectory, ``held_out_members (n_steps / decimation)
-    SAMPLE_BYTES``."""
+    per step (README, ``closed_loop``): ``held_members (GRADIENT_MEMBER_BYTES + (n_steps /
+    decimation + decimation) GRADIENT_SLOT_BYTES)``. ``held_members``: the training members
+    this process holds, default all ``config.members``; on a cluster its share
+    (``len(studies.cluster.process_rows(sharding, members))``), since the member axis is
+    sharded and each device keeps the rollouts of its own rows only. ``samples``: a held-out
+    evaluation keeps every member's sampled trajectory, ``held_out_members (n_steps /
+    decimation) SAMPLE_BYTES`` (every process runs the whole held-out ensemble)."""
+    held = config.members if held_members is None else held_members
     blocks = config.n_steps // config.decimation
     slots = blocks + config.decimation
-    return {"gradient": float(config.members) * (GRADIENT_MEMBER_BYTES
-                                                 + slots * GRADIENT_SLOT_BYTES),
+    return {"gradient": float(held) * (GRADIENT_MEMBER_BYTES + slots * GRADIENT_SLOT_BYTES),
             "samples": float(config.held_out_members) * blocks * SAMPLE_BYTES}
 
 
-def check_fits_memory(config) -> None:
-    """Refuse sizes whose estimated buffers (``memory_estimate``) exceed what a run may take
+def check_fits_memory(config, held_members=None) -> None:
+    """Refuse sizes whose estimated buffers on this process (``memory_estimate``, of its
+    ``held_members`` training members, default all) exceed what a run may take
     (``argtypes.memory_limit``), naming the fields that set them and the limit."""
     limit = argtypes.memory_limit()
-    need = memory_estimate(config)
+    need = memory_estimate(config, held_members)
     gib = 2.0 ** 30
+    share = ("" if held_members is None or held_members == config.members else
+             f" ({held_members} on this process)")
     for field, key, buffer in (("members", "gradient", "the gradient needs"),
                                ("held_out_members", "samples", "the held-out trajectories need")):
         if need[key] > limit:
             raise ValueError(
                 f"{field} x duration: {buffer} ~{need[key] / gib:.3g} GiB, more than the "
                 f"{limit / gib:.3g} GiB allowed ({argtypes.MEMORY_FRACTION:.0%} of this "
-                f"machine's memory) for {getattr(config, field)} members x {config.duration:g} s "
-                f"at decimation {config.decimation}; use fewer --{field.replace('_', '-')} or a "
-                "shorter --duration")
+                f"machine's memory) for {getattr(config, field)} members"
+                f"{share if field == 'members' else ''} x {config.duration:g} s "
+                f"at decimation {config.decimation}; use fewer --{field.replace('_', '-')}"
+                f"{', more processes' if share and field == 'members' else ''} or a shorter "
+                "--duration")
 
 
 @dataclass(frozen=True)
@@ -162,11 +171,13 @@ class TuneConfig:
         """The ``scenarios.Task`` the controller is tuned on."""
         return TASKS[TASK_OF[self.controller]]
 
-    def validate(self):
+    def validate(self, held_members=None):
         """Refuse a config that cannot run or cannot finish, naming the field: an unknown
         controller or method, a number that is not finite or outside ``FIELD_RANGES`` (the
         command line's ranges, checked by the same parser), a horizon shorter than 10 samples,
-        or sizes whose rollouts cannot fit in memory (``check_fits_memory``)."""
+        or sizes whose rollouts cannot fit in this process's memory (``check_fits_memory``;
+        ``held_members``: the training members it holds, on a cluster its share; default
+        all)."""
         if self.controller not in TUNED_FIELDS:
             raise ValueError(f"controller: must be one of {sorted(TUNED_FIELDS)}, got "
                              f"{self.controller!r}")
@@ -205,7 +216,7 @@ class TuneConfig:
                 raise ValueError(f"controller: on a model (model {self.model!r}) must be one of "
                                  f"{MODEL_CONTROLLERS} (the joint task, hold_and_sway), got "
                                  f"{self.controller!r}")
-        check_fits_memory(self)
+        check_fits_memory(self, held_members)
         return self
 
     def check_model(self, model) -> None:

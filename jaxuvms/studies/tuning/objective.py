@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxuvms.control import ALL_CONTROLLERS, nominal_model, scenario_plant, with_plant_current
+from jaxuvms.studies.cluster import DEFAULT_BARRIER_TIMEOUT, Program, process_rows
 from jaxuvms.studies.sweep import model_task
 from jaxuvms.studies.tuning.config import TuneConfig
 from jaxuvms.studies.tuning.space import (
@@ -37,6 +38,7 @@ class Problem(NamedTuple):
     contact: object = None  # the task's contact parameters (force task's plane), or None
     task: object = None  # the scenarios.Task run (make_problem: config.task, or a model's)
     sharding: object = None  # plant, state0: global arrays sharded so (a cluster), or None
+    barrier_timeout: float = DEFAULT_BARRIER_TIMEOUT  # s, a cluster's wait at a program
 
 
 def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation):
@@ -102,20 +104,23 @@ def tuning_task(config: TuneConfig, model=None):
 
 
 def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64, model=None,
-                 sharding=None) -> Problem:
+                 sharding=None, barrier_timeout=DEFAULT_BARRIER_TIMEOUT) -> Problem:
     """Problem on ``ensemble`` (``.plant``, ``.state0`` batched); defaults measured on it.
 
     ``sharding``: on a cluster, the ``studies.cluster.member_sharding`` that ``ensemble``'s
     ``plant`` and ``state0`` are global arrays of (``tuning_ensembles(..., sharding=)``); the
     defaults' loss and effort are then reduced over all processes' members by the compiled
-    program.
+    program, and every program on the sharded ensemble (this one, ``compiled_functions``'s)
+    is a ``studies.cluster.Program``: compiled ahead, then the others met at a barrier (at
+    most ``barrier_timeout`` s), then called.
 
     ``model``: the ``Model`` that ``config`` names (``TuneConfig.check_model``), or None for
     the seed. On a model the controller's nominal model is ``nominal_model(
     with_plant_current(model))`` and its defaults ``params_for(model)``, as ``sweep --model``
     runs them; the gain box is ``gain_space(..., model=model)`` (DL's ``mu`` capped over the
     tuning horizon, ``space``'s docstring)."""
-    config.validate()
+    config.validate(held_members=None if sharding is None
+                    else len(process_rows(sharding, config.members)))
     name = config.controller
     task = tuning_task(config, model)
     if model is None:
@@ -135,12 +140,18 @@ def make_problem(config: TuneConfig, ensemble, dtype=jnp.float64, model=None,
         return jnp.mean(ise), jnp.mean(effort, axis=0), jnp.sum(diverged)
 
     ref_ise, ref_effort, n_diverged = _on_this_process(
-        jax.jit(reference)(ensemble.plant, ensemble.state0))
+        Program(reference, f"tune {name} reference", _timeout(sharding, barrier_timeout))(
+            ensemble.plant, ensemble.state0))
     if n_diverged:
         raise ValueError(f"ensemble: the default {name} gains diverge on "
                          f"{int(n_diverged)} training member(s); narrow the spec")
     return Problem(space, base, nominal, ensemble.plant, ensemble.state0, float(ref_ise),
-                   np.asarray(ref_effort), config, contact, task, sharding)
+                   np.asarray(ref_effort), config, contact, task, sharding, barrier_timeout)
+
+
+def _timeout(sharding, barrier_timeout):
+    """A ``Program``'s barrier timeout: None (no barrier) on one process."""
+    return None if sharding is None else barrier_timeout
 
 
 def _on_this_process(tree):
@@ -154,33 +165,47 @@ def problem_dtype(problem: Problem):
 
 
 def compiled_functions(problem: Problem):
-    """Jitted forward ``loss(z) -> (loss, aux)`` and ``value_and_grad`` over z.
+    """The forward ``loss(z) -> (loss, aux)`` and ``value_and_grad`` over z, each a
+    ``CompiledLoss``: compiled ahead by its ``compile(z)`` or first call, once.
 
     Both take ``margin=`` (default ``config.effort_margin``) as an argument of the compiled
     program, so the polish's stricter penalty reuses them without compiling again; the
     ensemble (``plant``, ``state0``) is an argument too. On a cluster (``problem.sharding``)
     z and the margin enter as host values, replicated on every process, the members stay
-    sharded, the ensemble mean's all-reduce is the partitioner's, and the replicated loss, aux
+    sharded, the ensemble mean's all-reduce is the partitioner's, the replicated loss, aux
     and gradient come back as arrays of this process, so the optimisers run unchanged and
-    identically on every process."""
+    identically on every process, and each program meets the others at a barrier after its
+    compilation and before every call (``studies.cluster.Program``)."""
     def loss(z, m, plant, state0):
         return objective(problem._replace(plant=plant, state0=state0), z, margin=m)
 
-    fwd_m = jax.jit(loss)
-    grad_m = jax.jit(jax.value_and_grad(loss, has_aux=True))
-    m0 = problem.config.effort_margin
-    data = (problem.plant, problem.state0)
-    if problem.sharding is None:
-        def call(fn, z, margin):
-            return fn(z, jnp.asarray(margin, z.dtype), *data)
-    else:
-        def call(fn, z, margin):
-            out = fn(np.asarray(z), np.asarray(margin, z.dtype), *data)
-            return jax.tree_util.tree_map(jnp.asarray, _on_this_process(out))
+    timeout = _timeout(problem.sharding, problem.barrier_timeout)
+    name = f"tune {problem.config.controller}"
+    return (CompiledLoss(Program(loss, f"{name} forward loss", timeout), problem),
+            CompiledLoss(Program(jax.value_and_grad(loss, has_aux=True), f"{name} gradient",
+                                 timeout), problem))
 
-    def fwd(z, margin=m0):
-        return call(fwd_m, z, margin)
 
-    def grad(z, margin=m0):
-        return call(grad_m, z, margin)
-    return fwd, grad
+class CompiledLoss:
+    """``f(z, margin=config.effort_margin)`` of a ``Program`` over ``(z, margin, plant,
+    state0)`` on ``problem``'s ensemble (``compiled_functions``); ``compile(z)`` compiles it
+    ahead and returns the seconds it took."""
+
+    def __init__(self, program: Program, problem: Problem):
+        self.program, self.problem = program, problem
+
+    def _args(self, z, margin):
+        data = (self.problem.plant, self.problem.state0)
+        if self.problem.sharding is None:
+            return (z, jnp.asarray(margin, z.dtype), *data)
+        return (np.asarray(z), np.asarray(margin, z.dtype), *data)
+
+    def compile(self, z) -> float:
+        return self.program.compile(*self._args(z, self.problem.config.effort_margin))
+
+    def __call__(self, z, margin=None):
+        margin = self.problem.config.effort_margin if margin is None else margin
+        out = self.program(*self._args(z, margin))
+        if self.problem.sharding is None:
+            return out
+        return jax.tree_util.tree_map(jnp.asarray, _on_this_process(out))

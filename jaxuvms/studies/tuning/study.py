@@ -20,6 +20,7 @@ from jaxuvms.studies.tuning.accounting import (
     method_losses,
     method_spent,
 )
+from jaxuvms.studies.cluster import DEFAULT_BARRIER_TIMEOUT
 from jaxuvms.studies.progress import note
 from jaxuvms.studies.tuning.config import EFFORT_RTOL, TuneConfig
 from jaxuvms.studies.tuning.evaluation import evaluate, problem_dtype_of, tuning_ensembles
@@ -32,15 +33,19 @@ from jaxuvms.studies.tuning.state import check_resume, state_path
 
 
 def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False,
-                    log=True, model=None, sharding=None) -> dict:
+                    log=True, model=None, sharding=None,
+                    barrier_timeout=DEFAULT_BARRIER_TIMEOUT) -> dict:
     """Adam and CMA-ES for ``config.controller`` on ``train``; before/after on ``held_out``.
     ``model``: the ``Model`` that ``config`` names (None: the seed). ``sharding``: on a
     cluster, the ``studies.cluster.member_sharding`` of ``train``'s global arrays
-    (``tuning_ensembles``); every process then runs this same function to the same result."""
+    (``tuning_ensembles``); every process then runs this same function to the same result,
+    waiting at most ``barrier_timeout`` s for the others at each program on that ensemble
+    (``studies.cluster.Program``)."""
     out.mkdir(parents=True, exist_ok=True)
     name = config.controller
     start = time.perf_counter()
-    problem = make_problem(config, train, problem_dtype_of(train), model, sharding)
+    problem = make_problem(config, train, problem_dtype_of(train), model, sharding,
+                           barrier_timeout)
     task = problem.task
     fwd, grad = compiled_functions(problem)
     dtype = problem_dtype(problem)
@@ -120,7 +125,7 @@ def tune_controller(config: TuneConfig, train, held_out, out: Path, resume=False
 
 
 def run_tune(configs: list, out: Path, resume=False, log=True, model=None,
-             sharding=None) -> dict:
+             sharding=None, barrier_timeout=DEFAULT_BARRIER_TIMEOUT) -> dict:
     """Tune every config's controller (``tune_controller``), its state files in ``out``; with
     ``resume``, those files are checked against ``configs`` first (``check_resume``). Returns
     ``{"results": [...]}``, one result per config; ``jaxuvms.reports.tune.write_tune_run``
@@ -130,7 +135,8 @@ def run_tune(configs: list, out: Path, resume=False, log=True, model=None,
     ``sharding``: on a ``jax.distributed`` cluster, ``studies.cluster.member_sharding()``: the
     training ensemble is sharded over every process's devices (``tuning``'s docstring, "On a
     cluster"); every process calls ``run_tune`` with the same arguments, only process 0 writes
-    the state files, and every process returns the same result."""
+    the state files, and every process returns the same result; ``barrier_timeout``: how
+    long (s) a process waits for the others at each program (``tune_controller``)."""
     out = Path(out)
     for config in configs:
         config.check_model(model)
@@ -142,5 +148,5 @@ def run_tune(configs: list, out: Path, resume=False, log=True, model=None,
                                               task=config.task.name, model=model,
                                               sharding=sharding)
         results.append(tune_controller(config, train, held_out, out, resume, log, model,
-                                       sharding))
+                                       sharding, barrier_timeout))
     return {"results": results}
