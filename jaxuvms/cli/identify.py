@@ -1,5 +1,6 @@
 """``jaxuvms identify``: models fitted to logs. ``identify bench``: the bench arm's friction,
-compliance, rotor inertia and link masses fitted to a ``jaxuvms hardware`` log
+compliance, rotor inertia and link masses fitted to a ``jaxuvms hardware`` log (best one run
+with ``--excitation steps``)
 (``jaxuvms.studies.identification.bench``), reported by ``jaxuvms.reports.identify_bench``
 (``OUT/bench.toml``, ``OUT/identify.json``, ``OUT/fit.png``); ``identify vehicle``: the
 vehicle's added mass, damping and current fitted to a logged trajectory
@@ -112,6 +113,9 @@ def cmd_identify_bench(args) -> int:
           f"not determine them), {'converged' if fit.converged else 'NOT converged'} in "
           f"{fit.evaluations} evaluations; residual RMS {result.start_rms:.3g} -> "
           f"{fit.residual_rms:.3g} (in units of the quantisation noise)")
+    print(f"  the fitted model's Coulomb friction width: "
+          f"{', '.join(f'{w:g}' for w in result.params.friction_velocity.tolist())} rad/s "
+          f"(at least {bench.FIT_WIDTH}: see identify.json, friction_velocity)")
     if predicted is not None:
         ratio = predicted / held_out.ise
         print("  held-out ISE predicted / measured per joint: "

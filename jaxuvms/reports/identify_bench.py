@@ -56,11 +56,20 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
     fit = result.fit
     doc = {
         "log": {"folder": log.source, "mode": log.mode, "rate_hz": log.rate_hz,
+                "excitation": log.excitation,
                 "duration_s": log.duration_s, "cycles": int(log.t.size)},
         "channels": list(result.channels),
         "noise_std": {c: bench.noise_std(c) for c in result.channels},
         "noise_definition": "one register unit's uniform rounding error, unit / sqrt(12), SI",
         "surrogate": "simulated position and speed compared unquantised; stale samples left out",
+        "friction_velocity": {
+            "fitted_model": np.asarray(result.params.friction_velocity).tolist(),
+            "start": np.asarray(start.friction_velocity).tolist(), "unit": "rad/s",
+            "why": f"the fitted model's Coulomb tanh width is at least {bench.FIT_WIDTH} rad/s: "
+                   f"narrower, the 1 ms step's friction chatters on a joint friction holds and "
+                   f"its sensitivities grow without bound (studies.identification.bench); "
+                   f"static and viscous friction act in motion, where tanh is saturated at "
+                   f"either width"},
         "fitted": fitted,
         "held": held,
         "held_reason": f"relative std > {bench.MAX_RELATIVE_STD} (the log does not determine "
@@ -78,6 +87,7 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
         predicted = np.asarray(predicted_ise, dtype=float)
         doc["held_out"] = {
             "folder": held_out.source, "mode": held_out.mode, "rate_hz": held_out.rate_hz,
+            "excitation": held_out.excitation,
             "duration_s": held_out.duration_s,
             "ise_measured": held_out.ise.tolist(), "ise_predicted": predicted.tolist(),
             "ise_relative_error": (predicted / held_out.ise - 1.0).tolist(),

@@ -32,18 +32,26 @@ TRUE = bench_arm.updated(
     rotor_inertia=(2e-4,) * 4, link_mass=np.asarray(SEED.link_mass) * 1.2)
 
 
-def record(folder, mode, duration_s, params=TRUE):
+def record(folder, mode, duration_s, params=TRUE, excitation="trajectory"):
     """A log of the hardware loop on the emulated arm with ``params`` (1 ms USB latency)."""
-    config = LoopConfig(mode=mode, rate_hz=RATE_HZ, duration_s=duration_s)
+    config = LoopConfig(mode=mode, rate_hz=RATE_HZ, duration_s=duration_s,
+                        excitation=excitation)
     ib.run_emulated(params, bench_reference(0, RATE_HZ).position, config, folder, 1e-3)
     return folder
 
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
+    """The training log: the open loop on the steps excitation, 6 s; the held-out one: the PID
+    compensator on the Chapter 5 trajectory, 3 s (another controller and reference)."""
     root = tmp_path_factory.mktemp("bench_logs")
-    return {"train": record(root / "train", "pid", 3.0),
-            "held_out": record(root / "held_out", "open", 2.0)}
+    return {"train": record(root / "train", "open", 6.0, excitation="steps"),
+            "held_out": record(root / "held_out", "pid", 3.0)}
+
+
+def _value(params, name):
+    field, joint = name.split("[")[0], int(name.split("[")[1][:-1]) - 1
+    return float(np.asarray(getattr(params, field))[joint])
 
 
 def identify(argv):
@@ -59,8 +67,10 @@ def identify(argv):
 def test_replay_at_the_true_parameters_reproduces_the_log(logs):
     """The logged commands replayed at the log's timing through the true model give back the
     measured positions and speeds to about their quantisation noise (RMS ~1 in noise units);
-    the seed model misses by several times more."""
-    log = ib.read_log(logs["train"])
+    the seed model misses by several times more. (On the PID trajectory log: on the steps log
+    the true model's own speeds chatter where friction holds a joint, the reason the fitted
+    model's friction width is ``FIT_WIDTH``; see the module.)"""
+    log = ib.read_log(logs["held_out"])
     rms = {}
     for label, params in (("true", TRUE), ("seed", SEED)):
         out = ib.model_outputs(params, log, ib.SEGMENT_CYCLES)
@@ -80,6 +90,49 @@ def test_segments_cover_every_cycle_once(logs):
     assert np.all(np.asarray(replay.weight)[0][cycles < 0] == 0)
     # Each segment starts from its first cycle's measurement.
     np.testing.assert_array_equal(np.asarray(replay.q0), log.position[0:log.t.size - 1:5])
+
+
+def synthetic_log(params, seconds=1.5):
+    """A log in ``BenchLog`` form of the open loop on the steps excitation at 16 Hz, its
+    measurements the replay's own (from the start, one segment) through ``params``, rounded
+    to the servo's registers: the fit's machinery on data it can explain exactly."""
+    from jaxuvms.hardware.loop import step_reference
+
+    n = int(seconds * RATE_HZ)
+    ref = step_reference(n, RATE_HZ, np.float64)
+    start = np.asarray(bench_reference(0, RATE_HZ).position)
+    zeros = np.zeros((n, 4))
+    log = ib.BenchLog(
+        t=np.arange(n) / RATE_HZ, cycle=np.full(n, 6.88e-3), position=zeros + start,
+        velocity=zeros, load=None, goal_counts=np.asarray(bench_arm.rad_to_counts(ref.position)),
+        torque_counts=zeros + 1023, stale=zeros > 0, reference=ref.position,
+        initial_counts=np.asarray(bench_arm.rad_to_counts(start)), moving_speed=np.zeros(4),
+        mode="open", rate_hz=RATE_HZ, duration_s=seconds, ise=np.zeros(4),
+        return_delay=np.full(4, 250.0), excitation="steps", source="synthetic")
+    out = ib.model_outputs(params, log)
+    return log._replace(position=np.asarray(bench_arm.quantise_position(out["position"])),
+                        velocity=np.asarray(bench_arm.quantise_speed(out["velocity"])))
+
+
+@pytest.mark.slow
+def test_fit_recovers_friction_and_compliance_from_a_short_steps_log():
+    """Recovery at a small size: 1.5 s of steps replayed through a known model (``TRUE`` at
+    the fit's friction width), rounded to the registers; static friction and compliance slope
+    fitted from the seed's (23 % and 50 % off, the rest known) come back within 10 % and the
+    fit ends near the rounding noise (RMS < 2 noise std). (Not their 95 % intervals: the
+    segments start from rounded measurements, an error in the variables the Gauss-Newton
+    covariance leaves out; one run had compliance_slope[3] 0.7 % off against a 0.5 %
+    half-width.) Slow: the replay's Jacobian compiles for minutes on two loaded cores."""
+    truth = ib.fitting_model(TRUE, ib.FIT_WIDTH)
+    log = synthetic_log(truth)
+    start = bench_arm.updated(truth, static_friction=SEED.static_friction,
+                              compliance_slope=SEED.compliance_slope)
+    result = ib.fit_bench(log, start, ("static_friction", "compliance_slope"),
+                          max_evaluations=30, log_progress=False)
+    assert result.held == () and result.fit.residual_rms < 2.0 < result.start_rms
+    errors = {name: entry["value"] / _value(truth, name) - 1.0
+              for name, entry in ib.fitted_values(result).items()}
+    assert max(abs(e) for e in errors.values()) < 0.10, errors
 
 
 # -- the log reader --------------------------------------------------------------------------
@@ -138,6 +191,20 @@ def test_reader_refuses_a_non_finite_entry(log_copy):
         ib.read_log(log_copy)
 
 
+def test_reader_takes_the_excitation_and_refuses_an_unknown_one(log_copy):
+    """A log written before ``--excitation`` existed followed the trajectory; the held-out
+    check reruns the log's own reference, so an unknown one is refused by name."""
+    assert ib.read_log(log_copy).excitation == "trajectory"
+    summary = json.loads((log_copy / "summary.json").read_text())
+    summary["config"]["excitation"] = "steps"
+    (log_copy / "summary.json").write_text(json.dumps(summary))
+    assert ib.read_log(log_copy).excitation == "steps"
+    summary["config"]["excitation"] = "chirp"
+    (log_copy / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(ib.LogError, match="config.excitation: 'chirp' is unknown"):
+        ib.read_log(log_copy)
+
+
 def test_reader_refuses_a_short_log_and_a_missing_summary_entry(log_copy):
     text = (log_copy / "summary.json").read_text()
     summary = json.loads(text)
@@ -182,28 +249,36 @@ def test_cli_usage_error_exits_2_with_one_line(tmp_path, capsys):
 # -- the round trip (slow) --------------------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect: on the 3 s pid log the last (exact "
-                   "Coulomb width) stage flags 17 of 20 unknowns and the refit from their start "
-                   "values ends at a residual RMS of 267 against the start's 10.3")
-def test_cli_round_trip_writes_a_loadable_fitted_file(logs, tmp_path):
-    """Every default field fitted from the seed through ``identify bench``: the fit lowers the
-    residual, link 1's mass (on joint 1's vertical axis: it moves nothing) is held without an
-    interval, ``bench.toml`` loads and holds the reported numbers, the held-out ISE is
-    predicted (finite, per joint) and the figure is written."""
+def test_cli_round_trip_recovers_the_truth_and_predicts_the_held_out_ise(logs, tmp_path):
+    """Issue 20 item 2's proof. Every default field fitted from the seed through ``identify
+    bench`` on the 6 s steps log of the emulated arm with the known, non-default ``TRUE``:
+    the static and viscous friction, compliance slope of every joint and the masses of links
+    2-4 are within 10 % of the truth; link 1's mass (on joint 1's vertical axis: it moves
+    nothing) is held without an interval; the rotors' inertia is fitted as a nuisance and not
+    checked (it is not recovered: module doc of studies.identification.bench); the fitted
+    ``bench.toml`` loads and holds the reported numbers, each inside its interval; run in the
+    held-out PID loop on the Chapter 5 trajectory it predicts that run's ISE per joint within
+    15 %."""
     out = tmp_path / "out"
-    identify(["--log", str(logs["train"]), "--held-out", str(logs["held_out"]),
-              "--out", str(out)])
+    assert identify(["--log", str(logs["train"]), "--held-out", str(logs["held_out"]),
+                     "--out", str(out)]) == 0
     doc = json.loads((out / "identify.json").read_text())
-    assert "link_mass[1]" in doc["held"] and "link_mass[1]" not in doc["fitted"]
-    assert doc["residual_rms"]["fitted"] < doc["residual_rms"]["start"]
+    assert set(doc["held"]) == {"link_mass[1]"}, doc["held"]
+    assert set(doc["fitted"]) == {f"{f}[{j}]" for f in ib.DEFAULT_FIT
+                                  for j in (1, 2, 3, 4)} - {"link_mass[1]"}
+    assert doc["residual_rms"]["fitted"] < doc["residual_rms"]["start"] / 5
     fitted = bench_io.load_bench(out / "bench.toml")
+    errors = {}
     for name, entry in doc["fitted"].items():
-        field, joint = name.split("[")[0], int(name.split("[")[1][:-1]) - 1
-        assert float(np.asarray(getattr(fitted, field))[joint]) == entry["value"]
+        assert _value(fitted, name) == entry["value"]
         low, high = entry["interval_95"]
         assert low < entry["value"] < high
+        if not name.startswith("rotor_inertia"):
+            errors[name] = entry["value"] / _value(TRUE, name) - 1.0
+    assert len(errors) == 15 and max(abs(e) for e in errors.values()) < 0.10, errors
     for name, entry in doc["held"].items():
-        field, joint = name.split("[")[0], int(name.split("[")[1][:-1]) - 1
-        assert float(np.asarray(getattr(fitted, field))[joint]) == entry["held_at"]
-    assert np.all(np.isfinite(doc["held_out"]["ise_predicted"]))
+        assert _value(fitted, name) == entry["held_at"]
+    ratio = np.asarray(doc["held_out"]["ise_predicted"]) / np.asarray(
+        doc["held_out"]["ise_measured"])
+    assert np.all(np.abs(ratio - 1.0) < 0.15), ratio
     assert (out / "fit.png").is_file() == (importlib.util.find_spec("matplotlib") is not None)

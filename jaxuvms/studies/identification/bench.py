@@ -27,14 +27,29 @@ rounding error of one register unit has the standard deviation ``unit / sqrt(12)
 
 Smooth surrogates: the simulated positions and speeds are compared unquantised (``measure``
 would round them, a step function of the parameters whose derivative is zero or undefined).
-The Coulomb friction ``f_s tanh(dq / v_s)`` of the seed (``v_s`` = 0.01 rad/s) makes the
-semi-implicit step's linearised friction chatter in stick-slip, where the forward
-sensitivities blow up within a segment (worst at the start's small rotor inertia); so the fit
-is a continuation: it runs first on ``fitting_model(start, w)``, whose width is at least
-``w``, for each ``w`` of ``SURROGATE_WIDTHS`` (0.05, then 0.02 rad/s), each stage from the
-previous solution, and last on the start file's own width, which the fitted file keeps. The
-servo's dead band and punch stay as ``bench_step`` has them (piecewise linear in the
-parameters).
+The servo's dead band and punch stay as ``bench_step`` has them (piecewise linear in the
+parameters). The Coulomb friction ``f_s tanh(dq / v_s)`` is the one surrogate that changes the
+model: at the seed's ``v_s`` = 0.01 rad/s the 1 ms semi-implicit step (``bench_step``: the
+tanh linearised at the old speed) cannot hold a light joint still: the friction impulse
+``h f_s`` overshoots the joint's momentum and its speed flips sign every few ticks (on the
+emulated bench of tests/identify at the true parameters: joint 4 at +-0.2..0.4 rad/s while its
+position stands within a count), a limit cycle whose forward sensitivities grow e-fold about
+every 7 ticks (one Jacobian entry 1e19 within a 0.5 s segment of a steps log; measured with
+this module's ``residual_function`` and ``jax.jacfwd``). So the fitted model uses the width
+``FIT_WIDTH`` = 0.02 rad/s (the start's where that is wider): there the same Jacobian's largest
+entry is 1.1e3, and the steps log's replay at the true numbers but that width is closer to the
+log (weighted RMS 2.8) than the true model's own (9.9: its speeds chatter). The fit runs first
+on ``fitting_model(start, w)`` for each ``w`` of ``SURROGATE_WIDTHS`` (0.05 rad/s), then on
+``fitting_model(start, FIT_WIDTH)``, each stage from the previous one's solution; the fitted
+file keeps ``FIT_WIDTH``. Judge its ``static_friction`` and ``viscous_friction`` against the
+truth's: both act in motion, where tanh is saturated at either width; only creep below
+~0.05 rad/s differs.
+
+Excitation: the loop's Chapter 5 trajectory is a slow quintic (the arm creeps at ~0.1 rad/s
+for its first seconds, held by friction); ``jaxuvms hardware --excitation steps``
+(``hardware.loop.step_reference``) steps every goal by up to 60 deg every 0.5 s, so a log has
+the servo at full speed (back EMF and viscous friction), on its compliance slope, and stuck in
+its friction band, at many poses (gravity).
 
 Parameters: each named ``BenchParams`` field (``FITTABLE``, per joint: 4 numbers) enters as
 ``x = x_ref exp(theta)`` (positive; ``theta`` 0 at ``x_ref``, the start value, or
@@ -42,13 +57,32 @@ Parameters: each named ``BenchParams`` field (``FITTABLE``, per joint: 4 numbers
 ``bench_arm.validate``'s ranges; every other field is held at the start file's value. The
 unknowns the log cannot determine (``fit.least_squares``'s rule: relative standard deviation
 above ``MAX_RELATIVE_STD``; e.g. link 1's mass, on the vertical axis of joint 1, moves
-nothing) are held at their start values and the rest fitted again; they are reported as held,
-without an interval.
+nothing) are held at their start values and the rest fitted again from the solution so far,
+until none is flagged; they are reported as held, without an interval (the rotors' inertia is
+not flagged, yet not recovered either: below).
+
+What a steps log determines (measured: ``jaxuvms identify bench --log STEPS --held-out PID``
+on 6 s of ``jaxuvms hardware --emulate --bench TRUTH --mode open --excitation steps``, TRUTH
+the non-default bench of tests/identify/test_identify_bench.py, PID 3 s of ``--mode pid`` on
+the Chapter 5 trajectory, fitted from the seed): the static friction (within 1 % of the
+truth), the compliance slope (1.5 %) and the viscous friction (6.3 %) of every joint, and the
+masses of links 2-4 (9.1 %), through the gravity torque at the poses the steps visit; the
+fitted model ran the held-out PID loop to within 8 % of its measured ISE per joint. Never link
+1's mass (its centre of mass on joint 1's vertical axis: no torque, a zero column, held). The
+rotors' reflected inertia is a nuisance parameter: the back-EMF damping (0.24 N m s/rad) makes
+the joints' mechanical time constant ``J / B`` about 1 ms, one tick, against a 62.5 ms cycle,
+so the log sees it only in the ticks after a write; fitted, it came out 2-57 % off the truth
+(it absorbs the friction-width surrogate's error too), yet it must be fitted: held at the
+seed's 0 (``--fit static_friction viscous_friction compliance_slope link_mass``, same logs),
+the others came out up to 27 % (viscous) and 34 % (link 2's mass) off and the held-out ISE
+within 10 %. The 95 % intervals reflect the rounding noise only, not the surrogate's bias or
+the segments' rounded start states: several miss the truth by a few of their half-widths.
 
 Held-out check (``predict_ise``): the fitted model runs the held-out log's loop
 (``hardware.loop.run_loop``: the same compensator, rate, duration and start) on the emulated
 arm with the fitted numbers (``run_emulated``) at the held-out log's timing (``usb_latency``);
-its ISE per joint (5.21) is compared with the logged one. This module uses ``hardware.loop``
+its ISE per joint (5.21) is compared with the logged one (the held-out log's own reference,
+``excitation``). This module uses ``hardware.loop``
 for the log's format and the loop itself, and ``hardware.arm_plant`` for the emulated arm.
 """
 
@@ -84,10 +118,12 @@ FITTABLE = ("static_friction", "viscous_friction", "friction_velocity", "complia
             "compliance_margin", "punch", "rotor_inertia", "link_mass", "speed_loop_gain")
 ZERO_START = {"static_friction": 0.01, "viscous_friction": 1e-3, "compliance_margin": 0.5,
               "punch": 1.0, "rotor_inertia": 1e-4, "speed_loop_gain": 1.0}
+# Fitted by default (module doc: rotor_inertia as a nuisance, not recovered).
 DEFAULT_FIT = ("static_friction", "viscous_friction", "compliance_slope", "rotor_inertia",
                "link_mass")
 SEGMENT_CYCLES = 8  # cycles per replayed segment (multiple shooting), by default
-SURROGATE_WIDTHS = (0.05, 0.02)  # rad/s, the Coulomb tanh widths of the fit's first stages
+SURROGATE_WIDTHS = (0.05,)  # rad/s, the Coulomb tanh widths of the fit's first stages
+FIT_WIDTH = 0.02  # rad/s, the fitted model's Coulomb tanh width at least (module doc)
 MAX_RELATIVE_STD = 0.25  # a fitted parameter whose relative std exceeds this is held
 _UPPER = {"compliance_margin": 255.0, "compliance_slope": 254.0, "punch": 1023.0}
 
@@ -108,7 +144,9 @@ class BenchLog(NamedTuple):
     ``goal_counts``, ``torque_counts`` (n, 4) the registers written; ``stale`` (n, 4) bool;
     ``reference`` (n, 4) rad; ``initial_counts`` (4,), ``moving_speed`` (4,) start-up
     registers; ``mode``, ``rate_hz``, ``duration_s``; ``ise`` (4,) rad^2 s the loop's (5.21);
-    ``return_delay`` (4,) Return Delay Time registers (2 us units); ``source`` the folder.
+    ``return_delay`` (4,) Return Delay Time registers (2 us units); ``excitation`` the
+    reference the loop followed (``hardware.loop.EXCITATIONS``; logs written before the option
+    existed followed the ``trajectory``); ``source`` the folder.
     """
 
     t: np.ndarray
@@ -127,6 +165,7 @@ class BenchLog(NamedTuple):
     duration_s: float
     ise: np.ndarray
     return_delay: np.ndarray
+    excitation: str
     source: str
 
 
@@ -188,6 +227,10 @@ def read_log(folder) -> BenchLog:
                                               f"numbers, got {entry(*keys)!r}")
         return value
 
+    excitation = str(config.get("excitation", "trajectory"))
+    if excitation not in hw_loop.EXCITATIONS:
+        raise LogError(str(summary_path), f"config.excitation: {excitation!r} is unknown; "
+                                          f"allowed {', '.join(hw_loop.EXCITATIONS)}")
     if not np.all(np.diff(data["t_s"]) > 0):
         raise LogError(str(csv_path), "column t_s: cycle starts must increase")
     return BenchLog(
@@ -199,7 +242,7 @@ def read_log(folder) -> BenchLog:
         rate_hz=float(numbers("config", "rate_hz", shape=())),
         duration_s=float(numbers("config", "duration_s", shape=())),
         ise=numbers("ise"), return_delay=numbers("servos", "return_delay_time"),
-        source=str(folder))
+        excitation=excitation, source=str(folder))
 
 
 # --- the replay ---------------------------------------------------------------------------------
@@ -403,22 +446,24 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
     """Fit ``fields`` of ``start`` to ``log`` (module doc); the rest held at ``start``.
 
     The fit runs in stages (continuation, module doc): on ``fitting_model(start, width)`` for
-    each width of ``SURROGATE_WIDTHS`` and last on ``start`` itself, each stage from the
-    previous one's solution, ``max_evaluations`` each. Unknowns the last stage flags as
-    unidentifiable are all held at their start values and the others fitted again, until none
-    is flagged.
+    each width of ``SURROGATE_WIDTHS`` and last for ``FIT_WIDTH``, each stage from the previous
+    one's solution, ``max_evaluations`` each. Unknowns the last stage flags as unidentifiable
+    are held at their start values and the others fitted again on the last stage's model from
+    their values so far, until none is flagged. ``params`` has the last stage's friction width.
     """
     channels = tuple(channels)
     replay = make_replay(log, channels, segment_cycles, start.link_mass.dtype)
     items = unknowns(start, fields)
-    models = [fitting_model(start, width) for width in SURROGATE_WIDTHS] + [start]
+    models = [fitting_model(start, width) for width in SURROGATE_WIDTHS + (FIT_WIDTH,)]
     held: list[str] = []
     start_cost: list[float] = []
+    theta = np.zeros(len(items))  # the start file's values (ZERO_START for its zeros)
+    stages = list(enumerate(models, 1))
     while True:
         lo, hi = bounds(items)
-        theta = np.zeros(len(items))  # the start file's values (ZERO_START for its zeros)
-        for stage, model in enumerate(models, 1):
-            label = f"identify bench: fit, stage {stage}/{len(models)}"
+        for stage, model in stages:
+            label = (f"identify bench: fit, stage {stage}/{len(models)}"
+                     + (f", {len(held)} held" if held else ""))
             with progress.phase(label, total=max_evaluations, unit="evaluations",
                                 enabled=log_progress) as bar:
                 def seen(n, cost):
@@ -438,10 +483,11 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
         progress.note(f"identify bench: not determined by the log (relative std > "
                       f"{max_relative_std}), held at the start values: "
                       f"{', '.join(fit.unidentifiable)}", enabled=log_progress)
-        items = tuple(u for u in items if u.name not in fit.unidentifiable)
+        keep = [i for i, u in enumerate(items) if u.name not in fit.unidentifiable]
+        items, theta, stages = tuple(items[i] for i in keep), theta[keep], stages[-1:]
         if not items:
             raise LogError(log.source, f"the log determines none of {', '.join(fields)}")
-    params = bench_arm.validate(apply(start, items, jnp.asarray(fit.theta)))
+    params = bench_arm.validate(apply(models[-1], items, jnp.asarray(fit.theta)))
     return BenchFit(params, fit, tuple(held), math.sqrt(2.0 * start_cost[0] / fit.n_residuals),
                     channels, replay, segment_cycles)
 
@@ -487,8 +533,10 @@ def fitted_values(bench_fit: BenchFit) -> dict:
     for name, std, (lo, hi), theta in zip(fit.names, fit.std, fit.interval, fit.theta):
         field, joint = name.split("[")[0], int(name.split("[")[1][:-1]) - 1
         value = float(np.asarray(getattr(bench_fit.params, field))[joint])
+        with np.errstate(over="ignore"):  # an interval too wide for a float is infinite
+            ends = value * np.exp(np.array([lo - theta, hi - theta]))
         out[name] = {"value": value, "std": value * float(std), "relative_std": float(std),
-                     "interval": [value * math.exp(lo - theta), value * math.exp(hi - theta)]}
+                     "interval": [float(ends[0]), float(ends[1])]}
     return out
 
 
@@ -519,12 +567,12 @@ def run_emulated(params: BenchParams, q0, config, out, usb_latency_s: float = 0.
 
 
 def predict_ise(params: BenchParams, log: BenchLog, q0=None) -> np.ndarray:
-    """(4,) rad^2 s: the ISE (5.21) of ``log``'s loop (mode, rate, duration) run on the
+    """(4,) rad^2 s: the ISE (5.21) of ``log``'s loop (mode, rate, duration, excitation) run on the
     emulated arm with ``params`` (``run_emulated``), from ``q0`` (default the log's first
     measured position) at the log's timing (``usb_latency``)."""
     q0 = log.position[0] if q0 is None else q0
     config = hw_loop.LoopConfig(mode=log.mode, rate_hz=log.rate_hz, duration_s=log.duration_s,
-                                read_load=log.load is not None)
+                                read_load=log.load is not None, excitation=log.excitation)
     with tempfile.TemporaryDirectory() as out:
         summary = run_emulated(params, q0, config, out, usb_latency(log))
     return np.asarray(summary["ise"])
