@@ -29,13 +29,23 @@ order ``[v; w]`` (linear first, as Fossen) at each body-frame origin:
     entries ``f_0`` (2.27);
   * ``M`` from composite inertias ``I^c_p += X_i^T I^c_i X_i`` (CRBA), added mass inside every
     body's inertia (never a force from a differenced acceleration).
-Joint axes that are coordinate axes (``Joint.coordinate_axis``), and cylinder axes that are,
-index a component instead of multiplying by the axis (structural zeros). Every number stays a
-traced leaf of ``ModelParams``. ``mass_matrix_and_bias`` runs the CRBA and the RNEA on one
-forward kinematics (``forward_dynamics`` and the bench arm's servo substep use it), and the
-small matrix products are sums of elementwise products (``_mul``) that XLA:CPU fuses, not one
-``dot`` kernel each (the bench arm's M and h: 51 dots and 128 fusions -> 0 dots and 145
-fusions; its 20 s simulated bench runs 2.4x faster, ``benchmarks/README.md``).
+Written as scalar arithmetic, as the seed's fast path (``recursive``, ``scalar``): every
+3-vector, 3x3 matrix, twist, wrench and block spatial inertia is a Python tuple of JAX
+scalars, so that under ``vmap`` each scalar is one contiguous array over the batch and the
+algorithm is elementwise arithmetic XLA fuses, not small strided 3x3 and 6x6 contractions. The
+static structure is resolved at trace time: structural zeros and ones are Python floats that
+cost nothing (``_prod``, ``_sum``): a joint about a coordinate axis (``Joint.coordinate_axis``)
+rotates by ``Rx``/``Ry``/``Rz`` with their zeros, its ``S`` reads one component, a fixed base
+has a zero twist and the inertial vertical ``(0, 0, 1)``, a cylinder along a coordinate axis
+drops that component of its cross-flow; spatial transforms act as a rotation and a cross
+product, never a 6x6 product; the composite inertias move to the parent as a rotation and a
+translation of their 3x3 blocks (``scalar.inertia_to_vehicle``); M's entries go straight into
+the Cholesky factorisation (``spatial.cholesky_solve_entries``); each stage (placements,
+kinematics, twists, body wrenches, composite inertias, M) is stored once (``_cut``) so that
+XLA:CPU does not recompute it inside every consumer. Every number stays a traced leaf of
+``ModelParams``. ``mass_matrix_and_bias`` runs the CRBA and the RNEA on one forward kinematics
+(``forward_dynamics``, ``step`` and the bench arm's servo substep use it). XLA's FLOP count and
+the time per member-step against the fast path: ``benchmarks/README.md``, "Generic dynamics".
 
 End-effector (the tool point ``ModelParams.tool_position``, fixed in the last body): its
 inertial position, the Jacobian ``J`` (3, n_dof) with ``x_e_dot = J xi`` (4.4) and
@@ -54,6 +64,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxuvms.dynamics import checks
+from jaxuvms.dynamics import scalar as sc
 from jaxuvms.dynamics.integrator import (
     DEFAULT_DT,
     METHODS,
@@ -65,19 +76,7 @@ from jaxuvms.dynamics.integrator import (
 )
 from jaxuvms.dynamics.kinematics import body_to_inertial_rotation, coordinate_rates
 from jaxuvms.dynamics.model import Model, Structure
-from jaxuvms.dynamics.spatial import (
-    block_diag_inertia,
-    cholesky_solve,
-    rot_x,
-    rot_y,
-    rot_z,
-    safe_norm,
-    skew,
-    spatial_force_cross,
-)
-
-_COORDINATE_ROTATION = (rot_x, rot_y, rot_z)
-
+from jaxuvms.dynamics.spatial import cholesky_solve_entries, safe_norm, skew
 
 def _check(model, **vectors):
     if not isinstance(model, Model) or not isinstance(model.structure, Structure):
@@ -93,95 +92,207 @@ def _n_base(structure: Structure) -> int:
     return 6 if structure.base == "floating" else 0
 
 
-def _mul(a, b):
-    """``a @ b`` for a small matrix ``a`` (m, k) and a vector (k,) or matrix (k, p) ``b``,
-    written as ``sum_i a[:, i] b[i]`` of elementwise products: XLA:CPU fuses these with their
-    neighbours, where each ``dot`` of a 3- or 6-vector would be a kernel of its own."""
-    col = (lambda i: a[:, i]) if b.ndim == 1 else (lambda i: a[:, i, None])
-    return functools.reduce(lambda acc, i: acc + col(i) * b[i], range(1, a.shape[1]),
-                            col(0) * b[0])
+# Scalars with structural zeros. A structural zero (a coordinate axis's other components, a
+# fixed base's twist, the inertial vertical of a fixed base) is the Python float 0.0 and a
+# structural one is 1.0: ``_prod`` and ``_sum`` resolve them at trace time, so they cost
+# nothing at run time; every other entry is a traced scalar.
+
+
+def _is(x, value):
+    return isinstance(x, float) and x == value
+
+
+def _prod(x, y):
+    if _is(x, 0.0) or _is(y, 0.0):
+        return 0.0
+    if _is(x, 1.0):
+        return y
+    return x if _is(y, 1.0) else x * y
+
+
+def _sum(*terms):
+    live = [t for t in terms if not _is(t, 0.0)]
+    return functools.reduce(lambda a, b: a + b, live) if live else 0.0
+
+
+def _diff(x, y):
+    if _is(y, 0.0):
+        return x
+    return -y if _is(x, 0.0) else x - y
+
+
+def _dot(a, b):
+    return _sum(*(_prod(x, y) for x, y in zip(a, b)))
+
+
+def _cross(a, b):
+    return tuple(_diff(_prod(a[i], b[k]), _prod(a[k], b[i])) for i, k in ((1, 2), (2, 0), (0, 1)))
+
+
+def _add(a, b):
+    return tuple(_sum(x, y) for x, y in zip(a, b))
+
+
+def _sub(a, b):
+    return tuple(_diff(x, y) for x, y in zip(a, b))
+
+
+def _scale(s, a):
+    return tuple(_prod(s, x) for x in a)
+
+
+def _mv(m, a):
+    """``m @ a`` (3x3 rows of scalars, 3-vector)."""
+    return tuple(_dot(row, a) for row in m)
+
+
+def _mtv(m, a):
+    """``m.T @ a``: ``sum_k a_k m[k]``."""
+    return tuple(_dot(col, a) for col in zip(*m))
+
+
+def _mm(a, b):
+    cols = tuple(zip(*b))
+    return tuple(tuple(_dot(row, col) for col in cols) for row in a)
+
+
+def _entries(x):
+    """An array (3,), (3, 3) or (6, 6) as nested tuples of its scalars."""
+    return tuple(_entries(x[k]) for k in range(x.shape[0])) if x.ndim else x
+
+
+def _array(x):
+    """Nested tuples of scalars (Python floats allowed) as an array."""
+    return jnp.stack([_array(v) for v in x]) if isinstance(x, tuple) else jnp.asarray(x)
+
+
+def _cut(x, one, stage):
+    """``scalar.materialize`` of the traced scalars of ``x`` (structural zeros stay Python
+    floats): each stage is computed once and stored, not again inside every XLA:CPU kernel
+    that reads it."""
+    with jax.named_scope(f"stage_{stage}"):
+        return jax.tree_util.tree_map(lambda a: a if isinstance(a, float) else a / one, x)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+_ZERO_TWIST = (_ZERO3, _ZERO3)
+
+
+def _axis(joint):
+    return tuple(float(a) for a in joint.axis)
 
 
 def _axis_rotation(joint, angle):
-    """Rotation by ``angle`` about the joint's unit axis (Rodrigues; a coordinate axis: Rx/Ry/Rz)."""
+    """Rotation (rows of scalars) by ``angle`` about the joint's unit axis: a coordinate axis
+    ``k`` gives ``Rx``/``Ry``/``Rz`` with its structural zeros and one (the column ``k`` is
+    ``e_k``, the columns ``i, j`` are ``(c e_i + s e_j, -s e_i + c e_j)``, ``(i, j, k)``
+    cyclic); another axis ``a`` Rodrigues' ``I + sin S(a) + (1 - cos) S(a)^2``, ``S(a)``
+    static."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
     k = joint.coordinate_axis
     if k is not None:
-        return _COORDINATE_ROTATION[k](angle)
-    s = skew(jnp.asarray(joint.axis, angle.dtype))
-    return (jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * s
-            + (1.0 - jnp.cos(angle)) * _mul(s, s))
+        i, j = (k + 1) % 3, (k + 2) % 3
+        rot = [[0.0] * 3 for _ in range(3)]
+        rot[k][k] = 1.0
+        rot[i][i], rot[j][i], rot[i][j], rot[j][j] = c, s, -s, c
+        return tuple(map(tuple, rot))
+    a = _axis(joint)
+    sk = ((0.0, -a[2], a[1]), (a[2], 0.0, -a[0]), (-a[1], a[0], 0.0))
+    sk2 = _mm(sk, sk)  # static floats
+    one_c = 1.0 - c
+    return tuple(tuple(_sum(1.0 if r == cc else 0.0, _prod(s, sk[r][cc]),
+                            _prod(one_c, sk2[r][cc])) for cc in range(3)) for r in range(3))
 
 
 def _placement(model: Model, j: int, q):
-    """``(R, r)`` of joint ``j``'s child frame in its parent at joint position ``q``."""
+    """``(R, r)`` of joint ``j``'s child frame in its parent at joint position ``q`` (rows of
+    scalars, 3-vector)."""
     joint = model.structure.joints[j]
-    rot0, pos = model.params.joint_rotation[j], model.params.joint_position[j]
+    rot0 = _entries(model.params.joint_rotation[j])
+    pos = _entries(model.params.joint_position[j])
     if joint.kind == "revolute":
-        return _mul(rot0, _axis_rotation(joint, q)), pos
-    return rot0, pos + _mul(rot0, jnp.asarray(joint.axis, q.dtype) * q)
+        return _mm(rot0, _axis_rotation(joint, q)), pos
+    return rot0, _add(pos, _mv(rot0, _scale(q, _axis(joint))))
 
 
 def _motion_to_child(rot, r, m):
-    """``X m``: a parent-frame twist ``m = [v; w]`` in the child frame."""
-    v, w = m[:3], m[3:]
-    return jnp.concatenate([_mul(rot.T, v + jnp.cross(w, r)), _mul(rot.T, w)])
+    """``X m``: a parent-frame twist ``m = (v, w)`` in the child frame,
+    ``(R^T (v + w x r), R^T w)``."""
+    v, w = m
+    return (_mtv(rot, _add(v, _cross(w, r))), _mtv(rot, w))
 
 
 def _force_to_parent(rot, r, f):
-    """``X^T f``: a child-frame wrench ``[f; n]`` (at the child origin) in the parent frame."""
-    force = _mul(rot, f[:3])
-    return jnp.concatenate([force, _mul(rot, f[3:]) + jnp.cross(r, force)])
+    """``X^T f``: a child-frame wrench ``(f, n)`` (at the child origin) in the parent frame."""
+    force = _mv(rot, f[0])
+    return (force, _add(_mv(rot, f[1]), _cross(r, force)))
 
 
-def _motion_matrix(rot, r):
-    """The 6x6 ``X`` of ``_motion_to_child``: ``[[R^T, -R^T S(r)], [0, R^T]]``."""
-    rt = rot.T
-    return jnp.block([[rt, -_mul(rt, skew(r))], [jnp.zeros_like(rt), rt]])
+def _twist_add(*twists):
+    return tuple(tuple(_sum(*xs) for xs in zip(*parts)) for parts in zip(*twists))
 
 
-def _joint_motion(joint, dtype):
-    """``S`` (6,): ``(0, a)`` revolute, ``(a, 0)`` prismatic, in the child frame."""
-    a = jnp.asarray(joint.axis, dtype)
-    z = jnp.zeros(3, dtype)
-    return jnp.concatenate([z, a] if joint.kind == "revolute" else [a, z])
+def _motion_cross(m, s):
+    """``m x s`` of two twists ``(v, w)``: ``(w_m x v_s + v_m x w_s, w_m x w_s)``."""
+    return (_add(_cross(m[1], s[0]), _cross(m[0], s[1])), _cross(m[1], s[1]))
+
+
+def _force_cross(nu, h):
+    """``nu x* h = (w x h_lin, w x h_ang + v x h_lin)``: the Kirchhoff bias ``C(nu) nu`` for
+    ``h = M nu`` (2.21), as ``spatial.spatial_force_cross``."""
+    v, w = nu
+    return (_cross(w, h[0]), _add(_cross(w, h[1]), _cross(v, h[0])))
+
+
+def _joint_motion(joint):
+    """``S`` (static): ``(0, a)`` revolute, ``(a, 0)`` prismatic, in the child frame."""
+    a = _axis(joint)
+    return (_ZERO3, a) if joint.kind == "revolute" else (a, _ZERO3)
 
 
 def _project(joint, f):
-    """``S . f`` with the structural zeros of a coordinate axis."""
-    offset = 3 if joint.kind == "revolute" else 0
-    k = joint.coordinate_axis
-    if k is not None:
-        return f[offset + k]
-    return jnp.dot(jnp.asarray(joint.axis, f.dtype), f[offset:offset + 3])
+    """``S . f`` (a coordinate axis reads one component)."""
+    s = _joint_motion(joint)
+    return _sum(_dot(s[0], f[0]), _dot(s[1], f[1]))
 
 
-def rigid_inertia(mass, com, inertia):
-    """Spatial inertia (6, 6) about the body origin of a rigid body with centre of mass
-    ``com`` and inertia ``inertia`` about it: ``[[m I, -m S(c)], [m S(c), I_c - m S(c)^2]]``
-    (Fossen's M_RB with r_g, (2.17))."""
-    s = skew(com)
-    return block_diag_inertia(mass, inertia - mass * _mul(s, s)) + jnp.block(
-        [[jnp.zeros((3, 3), s.dtype), -mass * s], [mass * s, jnp.zeros((3, 3), s.dtype)]])
+def _rigid_times(mass, com, inertia, m):
+    """``M_RB m`` of the rigid-body inertia about the body origin (Fossen's M_RB with r_g,
+    (2.17)): ``lin = mass (v + w x c)`` (the centre of mass's velocity times the mass),
+    ``ang = I_c w + c x lin``."""
+    v, w = m
+    lin = _scale(mass, _add(v, _cross(w, com)))
+    return (lin, _add(_mv(inertia, w), _cross(com, lin)))
 
 
-def _forward_kinematics(model: Model, zeta):
+def _six_times(m6, m):
+    """A 6x6 matrix (rows of scalars) times a twist."""
+    x = m[0] + m[1]
+    rows = tuple(_dot(row, x) for row in m6)
+    return (rows[:3], rows[3:])
+
+
+def _forward_kinematics(model: Model, zeta, one):
     """Per joint ``(R, r)`` and per body ``down`` (inertial z in body axes) and the current
-    ``v_c`` in body axes, (2.33); for a fixed base the base frame is the inertial frame."""
+    ``v_c`` in body axes, (2.33); for a fixed base the base frame is the inertial frame (its
+    ``down`` the structural ``(0, 0, 1)``)."""
     st, p = model.structure, model.params
     nb0 = _n_base(st)
-    dtype = zeta.dtype
+    current = _entries(p.current)
     if st.base == "floating":
-        r_v = body_to_inertial_rotation(zeta[3:6])
-        down, v_c = [r_v[2]], [_mul(r_v.T, p.current)]
+        angles = zeta[3:6]
+        r_v = sc.vehicle_rotation([jnp.sin(a) for a in angles], [jnp.cos(a) for a in angles])
+        down, v_c = [r_v[2]], [_mtv(r_v, current)]
     else:
-        down, v_c = [jnp.asarray([0.0, 0.0, 1.0], dtype)], [p.current]
+        down, v_c = [(0.0, 0.0, 1.0)], [current]
     placements = []
     for j in range(st.n_joints):
-        rot, r = _placement(model, j, zeta[nb0 + j])
+        rot, r = _cut(_placement(model, j, zeta[nb0 + j]), one, "placement")
         parent = st.parents[j]
         placements.append((rot, r))
-        down.append(_mul(rot.T, down[parent]))
-        v_c.append(_mul(rot.T, v_c[parent]))
+        d, c = _cut((_mtv(rot, down[parent]), _mtv(rot, v_c[parent])), one, "kinematics")
+        down.append(d)
+        v_c.append(c)
     return placements, down, v_c
 
 
@@ -190,173 +301,212 @@ def _hydro_wrench(model: Model, i: int, nu_r):
     body at its centre, on the relative twist ``nu_r`` at the origin; zeros for "none"."""
     st, p = model.structure, model.params
     kind = st.hydro[i]
-    if kind == "coefficients":
-        return (p.linear_damping[i] + p.quadratic_damping[i] * jnp.abs(nu_r)) * nu_r
     if kind == "none":
-        return jnp.zeros_like(nu_r)
-    c = p.cylinder_centre[i]
-    v = nu_r[:3] + jnp.cross(nu_r[3:], c)  # relative velocity of the centre
-    axis = st.cylinder_axis[i]
+        return _ZERO_TWIST
+    if kind == "coefficients":
+        lin, quad, x = p.linear_damping[i], p.quadratic_damping[i], nu_r[0] + nu_r[1]
+        d = tuple((lin[k] + quad[k] * jnp.abs(x[k])) * x[k] for k in range(6))
+        return (d[:3], d[3:])
+    c = _entries(p.cylinder_centre[i])
+    v = _add(nu_r[0], _cross(nu_r[1], c))  # relative velocity of the centre
+    axis = tuple(float(a) for a in st.cylinder_axis[i])
     k = next((k for k in range(3) if axis[k] == 1.0), None)
     if k is not None:
-        v_n = v.at[k].set(0.0)
+        v_n = tuple(0.0 if kk == k else v[kk] for kk in range(3))
     else:
-        a = jnp.asarray(axis, v.dtype)
-        v_n = v - jnp.dot(v, a) * a
+        v_n = _sub(v, _scale(_dot(v, axis), axis))
     gain = 0.5 * p.rho * p.drag_coefficient[i] * p.drag_width[i] * p.cylinder_length[i]
-    force = gain * safe_norm(v_n) * v_n
-    return jnp.concatenate([force, jnp.cross(c, force)])
+    speed = safe_norm(jnp.stack([x for x in v_n if not isinstance(x, float)]))
+    force = _scale(gain * speed, v_n)
+    return (force, _cross(c, force))
 
 
-def _body_wrench(model: Model, i: int, m_rb, nu, acc, down, v_c):
-    """Left-hand-side wrench of body ``i`` at its origin, body axes (module docstring), with
-    ``m_rb`` its ``rigid_inertia``."""
+def _body_wrench(model: Model, i: int, nu, acc, down, v_c, u=None):
+    """Left-hand-side wrench of body ``i`` at its origin, body axes (module docstring); with a
+    second velocity ``u`` (``nominal_torque``) plus ``(u - nu) x* (M_RB nu + M_A nu_r)``."""
     p = model.params
-    m_a = p.added_mass[i]
-    current = jnp.concatenate([v_c, jnp.zeros_like(v_c)])
-    nu_r = nu - current
-    w_x_vc = jnp.concatenate([jnp.cross(nu[3:], v_c), jnp.zeros_like(v_c)])
-    weight = p.mass[i] * p.gravity * down
-    buoyancy = p.rho * p.volume[i] * p.gravity * down
-    restoring = -jnp.concatenate([weight - buoyancy,
-                                  jnp.cross(p.com[i], weight) - jnp.cross(p.cob[i], buoyancy)])
-    return (_mul(m_rb + m_a, acc) + _mul(m_a, w_x_vc)                      # (2.19)-(2.20)
-            + spatial_force_cross(nu, _mul(m_rb, nu))                      # C_RB(nu) nu, (2.21)
-            + spatial_force_cross(nu_r, _mul(m_a, nu_r))                   # C_A(nu_r) nu_r
-            + _hydro_wrench(model, i, nu_r)                                # (2.28)-(2.32)
-            + restoring)                                                   # (2.36)
+    mass, com, inertia = p.mass[i], _entries(p.com[i]), _entries(p.inertia[i])
+    m_a = _entries(p.added_mass[i])
+    v, w = nu
+    nu_r = (_sub(v, v_c), w)
+    h_rb = _rigid_times(mass, com, inertia, nu)
+    h_a = _six_times(m_a, nu_r)
+    weight = _scale(mass * p.gravity, down)
+    buoyancy = _scale(p.rho * p.volume[i] * p.gravity, down)
+    restoring = (_sub(buoyancy, weight),
+                 _sub(_cross(_entries(p.cob[i]), buoyancy), _cross(com, weight)))
+    parts = [_rigid_times(mass, com, inertia, acc),                     # (2.19)
+             _six_times(m_a, (_add(acc[0], _cross(w, v_c)), acc[1])),   # (2.20)
+             _force_cross(nu, h_rb),                                     # C_RB(nu) nu, (2.21)
+             _force_cross(nu_r, h_a),                                    # C_A(nu_r) nu_r
+             _hydro_wrench(model, i, nu_r),                              # (2.28)-(2.32)
+             restoring]                                                  # (2.36)
+    if u is not None:  # C(nu) u = u x* (M nu), (2.21): the part of u that is not nu
+        parts.append(_force_cross((_sub(u[0], v), _sub(u[1], w)), _twist_add(h_rb, h_a)))
+    return _twist_add(*parts)
 
 
-def _motion_cross(m, s):
-    """``m x s`` of two twists ``[v; w]``: ``(w_m x v_s + v_m x w_s, w_m x w_s)``."""
-    return jnp.concatenate([jnp.cross(m[3:], s[:3]) + jnp.cross(m[:3], s[3:]),
-                            jnp.cross(m[3:], s[3:])])
-
-
-def _rigid_inertias(model: Model):
-    """Per body its spatial rigid-body inertia ``M_RB,i`` (6, 6) about its origin (``None`` for a
-    body that never moves: the fixed base), once for the CRBA and the RNEA of one call."""
-    st, p = model.structure, model.params
-    return [rigid_inertia(p.mass[i], p.com[i], p.inertia[i]) if i in st.moving_bodies else None
-            for i in range(st.n_bodies)]
-
-
-def _rnea(model: Model, kinematics, m_rb, xi, xi_dot, y=None):
-    """``M xi_dot + h(zeta, xi)`` (n_dof,): recursive Newton-Euler (module docstring) on the
-    ``_forward_kinematics`` of ``zeta`` and the ``_rigid_inertias``; with a second velocity
-    ``y``, ``M xi_dot + C(zeta, xi) y + D + G + H_c`` (``nominal_torque``)."""
+def _rnea(model: Model, kinematics, one, xi, xi_dot=None, y=None):
+    """``M xi_dot + h(zeta, xi)`` (list of n_dof scalars): recursive Newton-Euler (module
+    docstring) on the ``_forward_kinematics`` of ``zeta``, ``xi`` and ``xi_dot`` lists of
+    scalars (``xi_dot`` ``None``: zero, structurally); with a second velocity ``y``,
+    ``M xi_dot + C(zeta, xi) y + D + G + H_c`` (``nominal_torque``)."""
     st = model.structure
-    p = model.params
     nb0 = _n_base(st)
-    dtype = xi.dtype
     placements, down, v_c = kinematics
-    zero6 = jnp.zeros(6, dtype)
-    nu = [xi[:6] if nb0 else zero6]
-    acc = [xi_dot[:6] if nb0 else zero6]
-    u = None if y is None else [y[:6] if nb0 else zero6]
+
+    def base(x):
+        return (tuple(x[:3]), tuple(x[3:6])) if nb0 and x is not None else _ZERO_TWIST
+
+    def rate(x, j):
+        return 0.0 if x is None else x[nb0 + j]
+
+    nu, acc = [base(xi)], [base(xi_dot)]
+    u = None if y is None else [base(y)]
     for j, joint in enumerate(st.joints):
         rot, r = placements[j]
         parent = st.parents[j]
-        s = _joint_motion(joint, dtype)
-        s_dq = s * xi[nb0 + j]
-        vel = _motion_to_child(rot, r, nu[parent]) + s_dq
+        s = _joint_motion(joint)
+        s_dq = (_scale(xi[nb0 + j], s[0]), _scale(xi[nb0 + j], s[1]))
+        vel = _cut(_twist_add(_motion_to_child(rot, r, nu[parent]), s_dq), one, "body_motion")
         nu.append(vel)
         if y is None:  # nu x (S dq)
             bias = _motion_cross(vel, s_dq)
         else:  # (X u_p) x (S dq): d X / dt acting on u_p
             u_parent = _motion_to_child(rot, r, u[parent])
-            u.append(u_parent + s * y[nb0 + j])
+            u.append(_cut(_twist_add(u_parent, (_scale(y[nb0 + j], s[0]),
+                                                _scale(y[nb0 + j], s[1]))), one, "body_motion"))
             bias = _motion_cross(u_parent, s_dq)
-        acc.append(_motion_to_child(rot, r, acc[parent]) + s * xi_dot[nb0 + j] + bias)
-    wrench = []
-    for i in range(st.n_bodies):
-        if i not in st.moving_bodies:
-            wrench.append(zero6)
-            continue
-        f = _body_wrench(model, i, m_rb[i], nu[i], acc[i], down[i], v_c[i])
-        if y is not None:  # C(nu) u = u x* (M nu), (2.21): the part of u that is not nu
-            nu_r = nu[i] - jnp.concatenate([v_c[i], jnp.zeros_like(v_c[i])])
-            f = f + spatial_force_cross(u[i] - nu[i], _mul(m_rb[i], nu[i])
-                                          + _mul(p.added_mass[i], nu_r))
-        wrench.append(f)
+        s_a = (_scale(rate(xi_dot, j), s[0]), _scale(rate(xi_dot, j), s[1]))
+        acc.append(_cut(_twist_add(_motion_to_child(rot, r, acc[parent]), s_a, bias), one,
+                        "body_motion"))
+    wrench = [_body_wrench(model, i, nu[i], acc[i], down[i], v_c[i],
+                           None if u is None else u[i])
+              if i in st.moving_bodies else _ZERO_TWIST for i in range(st.n_bodies)]
+    wrench = _cut(wrench, one, "body_wrench")
     tau = [None] * st.n_joints
-    for j in reversed(range(st.n_joints)):
+    for j in reversed(range(st.n_joints)):  # body j + 1's wrench is complete
         child, parent = j + 1, st.parents[j]
+        wrench[child] = _cut(wrench[child], one, "composite_wrench")
         tau[j] = _project(st.joints[j], wrench[child])
         rot, r = placements[j]
-        wrench[parent] = wrench[parent] + _force_to_parent(rot, r, wrench[child])
-    parts = ([wrench[0]] if nb0 else []) + ([jnp.stack(tau)] if tau else [])
-    return jnp.concatenate(parts) if parts else jnp.zeros(0, dtype)
+        wrench[parent] = _twist_add(wrench[parent], _force_to_parent(rot, r, wrench[child]))
+    return (list(wrench[0][0] + wrench[0][1]) if nb0 else []) + tau
 
 
-def _crba(model: Model, placements, m_rb, dtype):
-    """M (n_dof, n_dof) by the composite-rigid-body algorithm, rigid + added inertia, on the
-    joint placements of ``_forward_kinematics`` and the ``_rigid_inertias``.
+def _body_inertia(p, i):
+    """``M_RB,i + M_A,i`` about body ``i``'s origin in block form ``((a, k), c)``:
+    ``a = m I + M_A,ll``, ``k = -m S(c) + M_A,la``, ``c = I_c - m S(c)^2 + M_A,aa`` (2.17)."""
+    mass, com = p.mass[i], _entries(p.com[i])
+    m_a, inertia = _entries(p.added_mass[i]), _entries(p.inertia[i])
+    sk = ((0.0, -com[2], com[1]), (com[2], 0.0, -com[0]), (-com[1], com[0], 0.0))
+    sk2 = _mm(sk, sk)
+    a = tuple(tuple(_sum(mass if r == cc else 0.0, m_a[r][cc]) for cc in range(3))
+              for r in range(3))
+    k = tuple(tuple(_diff(m_a[r][3 + cc], _prod(mass, sk[r][cc])) for cc in range(3))
+              for r in range(3))
+    c = tuple(tuple(_sum(_diff(inertia[r][cc], _prod(mass, sk2[r][cc])), m_a[3 + r][3 + cc])
+                    for cc in range(3)) for r in range(3))
+    return (a, k), c
 
-    M is assembled from whole blocks: the base's 6x6 composite inertia, the base-joint
-    coupling columns ``F`` (6, n) (each joint's ``X^T ... I^c_j S_j`` carried to the base as a
-    6-vector) and the joints' n x n block of scalars. Picking the 36 + 6n base entries one by
-    one instead made XLA:CPU recompute the fused composite-inertia products inside every
-    entry's kernel (XLA's FLOP count of the seed's M: 45 k per member -> 7 k,
-    ``benchmarks/model_step.py``'s ``mass_matrix_flops_per_member``); the numbers are the same
-    to the bit."""
+
+def _inertia_times(comp, m):
+    """``((a, k), c)`` (the 6x6 ``[[a, k], [k^T, c]]``) times a twist."""
+    (a, k), c = comp
+    v, w = m
+    return (_add(_mv(a, v), _mv(k, w)), _add(_mtv(k, v), _mv(c, w)))
+
+
+def _crba(model: Model, placements, one):
+    """M's lower triangle ``low[r][c]`` (r >= c, scalars) by the composite-rigid-body
+    algorithm, rigid + added inertia, on the joint placements of ``_forward_kinematics``.
+
+    Composite inertias in block form, carried to the parent as a rotation and a translation
+    (``scalar.inertia_to_vehicle``: ``X^T I X`` without 6x6 products), each stored once
+    (``_cut``); then per joint ``F = I^c_j S_j`` (a coordinate axis: one column) carried to the
+    base by ``X^T``, projected on every joint it passes (the joint block) and, for a floating
+    base, the base-joint coupling column."""
     st, p = model.structure, model.params
     nb0 = _n_base(st)
-    nj = st.n_joints
-    xs = [_motion_matrix(rot, r) for rot, r in placements]
-    comp = [m_rb[i] + p.added_mass[i] if m_rb[i] is not None else jnp.zeros((6, 6), dtype)
+    comp = [_body_inertia(p, i) if i in st.moving_bodies else None
             for i in range(st.n_bodies)]
-    for j in reversed(range(nj)):
-        comp[st.parents[j]] = comp[st.parents[j]] + _mul(xs[j].T, _mul(comp[j + 1], xs[j]))
-    zero = jnp.zeros((), dtype)
-    joints = [[zero] * nj for _ in range(nj)]  # the joint block; zero between other branches
-    coupling = []  # per joint its column of the base rows (floating base)
+    for j in reversed(range(st.n_joints)):  # body j + 1 is complete: its descendants come after
+        comp[j + 1] = _cut(comp[j + 1], one, "composite")
+        parent = st.parents[j]
+        if comp[parent] is not None:
+            rot, r = placements[j]
+            (a, k), c = comp[j + 1]
+            comp[parent] = sc.inertia_add(comp[parent],
+                                          sc.inertia_to_vehicle(rot, r, a, k, c, one))
+    n = st.n_dof
+    low = [[0.0] * (row + 1) for row in range(n)]  # zero between other branches
+    if nb0:
+        (a, k), c = comp[0] = _cut(comp[0], one, "composite")
+        six = [list(a[r]) + list(k[r]) for r in range(3)] + [
+            [k[cc][r] for cc in range(3)] + list(c[r]) for r in range(3)]
+        for r in range(6):
+            low[r][:r + 1] = six[r][:r + 1]
     for j, joint in enumerate(st.joints):
-        k = joint.coordinate_axis
-        offset = 3 if joint.kind == "revolute" else 0
-        f = comp[j + 1][:, offset + k] if k is not None else \
-            _mul(comp[j + 1], _joint_motion(joint, dtype))
+        f = _inertia_times(comp[j + 1], _joint_motion(joint))
+        low[nb0 + j][nb0 + j] = _project(joint, f)
         body = j + 1
-        joints[j][j] = _project(joint, f)
-        while body != 0:
-            jj = body - 1
-            rot, r = placements[jj]
-            f = _force_to_parent(rot, r, f)
-            body = st.parents[jj]
-            if body != 0:
-                joints[j][body - 1] = joints[body - 1][j] = _project(st.joints[body - 1], f)
-        coupling.append(f)
-    block = jnp.stack([jnp.stack(row) for row in joints]) if nj else jnp.zeros((0, 0), dtype)
-    if not nb0:
-        return block
-    if not nj:
-        return comp[0]
-    columns = jnp.stack(coupling, axis=1)  # (6, n)
-    return jnp.concatenate([jnp.concatenate([comp[0], columns], axis=1),
-                            jnp.concatenate([columns.T, block], axis=1)], axis=0)
+        while st.parents[body - 1] != 0 or nb0:
+            rot, r = placements[body - 1]
+            f = _cut(_force_to_parent(rot, r, f), one, "mass_matrix")
+            body = st.parents[body - 1]
+            if body == 0:
+                low[nb0 + j][:6] = list(f[0] + f[1])
+                break
+            low[nb0 + j][nb0 + body - 1] = _project(st.joints[body - 1], f)
+    return _cut(low, one, "mass_matrix")
+
+
+def _full(low, dtype):
+    """The symmetric matrix (array) of a lower triangle ``low``."""
+    n = len(low)
+    if not n:
+        return jnp.zeros((0, 0), dtype)
+    return _array(tuple(tuple(low[max(r, c)][min(r, c)] for c in range(n)) for r in range(n)))
+
+
+def _vector(entries, like):
+    return jnp.stack([jnp.asarray(e, like.dtype) for e in entries]) if entries else \
+        jnp.zeros(0, like.dtype)
+
+
+def _split(*vectors):
+    """Arrays (n,) as lists of their n scalars (``None`` stays ``None``)."""
+    return [None if v is None else [v[k] for k in range(v.shape[0])] for v in vectors]
 
 
 def _shared(model: Model, zeta):
-    """``(kinematics, m_rb)``: ``_forward_kinematics`` and ``_rigid_inertias``, computed once
-    for the CRBA and the RNEA of one call."""
-    return _forward_kinematics(model, zeta), _rigid_inertias(model)
+    """``(kinematics, one)``: the ``_forward_kinematics`` of ``zeta`` (list of scalars),
+    computed once for the CRBA and the RNEA of one call, and the runtime 1 of the stage cuts
+    (``_cut``). Every recursion stores each body's result before the next body reads it:
+    without the cuts XLA:CPU fused a body's placement, twist, wrench or composite inertia
+    into every kernel that read it, down the chain, and computed it again in each
+    (``benchmarks/README.md``, "Generic dynamics")."""
+    one = sc.runtime_one(zeta) if zeta else 1.0
+    return _forward_kinematics(model, zeta, one), one
 
 
 def _mass(model: Model, zeta):
-    kinematics, m_rb = _shared(model, zeta)
-    return _crba(model, kinematics[0], m_rb, zeta.dtype)
+    (zeta,) = _split(zeta)
+    kinematics, one = _shared(model, zeta)
+    return _full(_crba(model, kinematics[0], one), model.params.mass.dtype)
 
 
 def _torque(model: Model, zeta, xi, xi_dot, y=None):
-    return _rnea(model, *_shared(model, zeta), xi, xi_dot, y)
+    z, x, a, yy = _split(zeta, xi, xi_dot, y)
+    kinematics, one = _shared(model, z)
+    return _vector(_rnea(model, kinematics, one, x, a, yy), xi)
 
 
 def _mass_and_bias(model: Model, zeta, xi):
-    """``(M, h)``: the CRBA and the RNEA at ``xi_dot = 0`` on one forward kinematics and one set
-    of body inertias."""
-    kinematics, m_rb = _shared(model, zeta)
-    return (_crba(model, kinematics[0], m_rb, zeta.dtype),
-            _rnea(model, kinematics, m_rb, xi, jnp.zeros_like(xi)))
+    """``(low, h)``: M's lower triangle (``_crba``) and the RNEA at ``xi_dot = 0`` (lists of
+    scalars) on one forward kinematics, from lists ``zeta``, ``xi``."""
+    kinematics, one = _shared(model, zeta)
+    return _crba(model, kinematics[0], one), _rnea(model, kinematics, one, xi)
 
 
 @jax.jit
@@ -370,7 +520,7 @@ def mass_matrix(model: Model, zeta):
 def bias_forces(model: Model, zeta, xi):
     """``h(zeta, xi) = C xi + D + G + H_c`` (n_dof,): everything but ``M xi_dot`` in (2.38)."""
     _check(model, zeta=zeta, xi=xi)
-    return _torque(model, zeta, xi, jnp.zeros_like(xi))
+    return _torque(model, zeta, xi, None)
 
 
 @jax.jit
@@ -379,7 +529,8 @@ def mass_matrix_and_bias(model: Model, zeta, xi):
     one pass: the forward kinematics (joint placements, gravity and current in body axes) and
     the body inertias computed once and shared by the CRBA and the RNEA."""
     _check(model, zeta=zeta, xi=xi)
-    return _mass_and_bias(model, zeta, xi)
+    low, bias = _mass_and_bias(model, *_split(zeta, xi))
+    return _full(low, xi.dtype), _vector(bias, xi)
 
 
 @jax.jit
@@ -416,7 +567,7 @@ def _body_poses(model: Model, zeta):
         poses = [(jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))]
     nb0 = _n_base(st)
     for j in range(st.n_joints):
-        rot, r = _placement(model, j, zeta[nb0 + j])
+        rot, r = map(_array, _placement(model, j, zeta[nb0 + j]))
         rot_p, pos_p = poses[st.parents[j]]
         poses.append((rot_p @ rot, pos_p + rot_p @ r))
     return poses
@@ -489,11 +640,21 @@ def end_effector_jacobian_dot_xi(model: Model, zeta, xi):
     return jdot @ xi
 
 
+def _xi_dot(model: Model, zeta, xi, tau, f_ee=None):
+    """``xi_dot`` of (2.38) as a list of scalars from lists ``zeta``, ``xi``, ``tau`` (n_dof
+    >= 1): CRBA, RNEA, Cholesky of M on its scalars."""
+    low, bias = _mass_and_bias(model, zeta, xi)
+    if f_ee is not None:  # J^T f_ee, (2.38)
+        j_f = _tool_jacobian(model, jnp.stack(zeta))[1].T @ f_ee
+        tau = [t + j_f[k] for k, t in enumerate(tau)]
+    return cholesky_solve_entries(lambda r, c: low[r][c],
+                                  [t - b for t, b in zip(tau, bias)])
+
+
 def _forward(model: Model, zeta, xi, tau, f_ee=None):
-    mass, bias = _mass_and_bias(model, zeta, xi)
-    if f_ee is not None:
-        tau = tau + _tool_jacobian(model, zeta)[1].T @ f_ee  # J^T f_ee, (2.38)
-    return cholesky_solve(mass, tau - bias) if model.structure.n_dof else tau
+    if not model.structure.n_dof:
+        return tau
+    return jnp.stack(_xi_dot(model, *_split(zeta, xi, tau), f_ee))
 
 
 def _check_force(f_ee):
@@ -522,6 +683,13 @@ def _rates(model: Model, zeta, xi):
     """``zeta_dot``: (2.11) for a floating base (``kinematics.coordinate_rates``), ``xi`` for a
     fixed one."""
     return coordinate_rates(zeta, xi) if model.structure.base == "floating" else xi
+
+
+def _rate_entries(model: Model, zeta, xi):
+    """``_rates`` on lists of scalars."""
+    if model.structure.base != "floating":
+        return list(xi)
+    return _split(coordinate_rates(jnp.stack(zeta[:6]), jnp.stack(xi[:6])))[0] + list(xi[6:])
 
 
 @jax.jit
@@ -555,14 +723,16 @@ def _step(model: Model, state: State, tau, dt, method, f_ee=None):
     if method == "semi_implicit_euler":
         xi = state.xi + dt * _forward(model, state.zeta, state.xi, tau, f_ee)
         return State(state.zeta + dt * _rates(model, state.zeta, xi), xi)
-    y = jnp.concatenate([state.zeta, state.xi])
+    if not n:
+        return state
+    zeta, xi, tau = _split(state.zeta, state.xi, tau)
 
-    def f(y_s):
+    def f(y_s):  # on the state's scalars: under vmap each is one contiguous array
         z, x = y_s[:n], y_s[n:]
-        return jnp.concatenate([_rates(model, z, x), _forward(model, z, x, tau, f_ee)])
+        return _rate_entries(model, z, x) + _xi_dot(model, z, x, tau, f_ee)
 
-    new = rk4(f, y, dt, y.dtype)
-    return State(new[:n], new[n:])
+    new = rk4(f, zeta + xi, dt, state.xi.dtype)
+    return State(jnp.stack(new[:n]), jnp.stack(new[n:]))
 
 
 def state_is_valid(model: Model, state: State, max_abs: float = 1e6, dt=None):
