@@ -9,7 +9,9 @@
   2. The seed model in water with a (0.2, 0, 0) m/s current: the generic RK4 step beside
      today's fast path (``jaxuvms.dynamics.step``, as benchmarks/step_throughput.py calls it)
      at batch 1 and 64, step time and compile time, timed interleaved; and XLA's FLOP count
-     per member of one vmapped step and of one vmapped mass matrix, both paths.
+     per member of one vmapped step, of one vmapped mass matrix (the fast path's: the
+     Jacobian path's ``dynamics.mass_matrix``) and of one vmapped forward dynamics, both
+     paths.
 
     python benchmarks/model_step.py [--quick] [--batch 64] [--max-n 7] [--out FILE]
 
@@ -32,6 +34,7 @@ jax.config.update("jax_enable_x64", True)
 from jaxuvms.dynamics import (
     State,
     chain,
+    forward_dynamics,
     mass_matrix,
     seed_uvms,
     step,
@@ -181,6 +184,10 @@ def measure_seed(res, args):
             chain.mass_matrix, model, state.zeta)
         rec["fast_path_mass_matrix_flops_per_member"] = flops_per_member(
             mass_matrix, p, state.zeta)
+        rec["generic_forward_dynamics_flops_per_member"] = flops_per_member(
+            chain.forward_dynamics, model, state.zeta, state.xi, tau)
+        rec["fast_path_forward_dynamics_flops_per_member"] = flops_per_member(
+            forward_dynamics, p, state.zeta, state.xi, tau)
         for name in ("generic", "fast_path"):
             rec[f"{name}_us_per_member_step"] = r["best_s"][name] / per * 1e6
             rec[f"{name}_median_us_per_member_step"] = r["median_s"][name] / per * 1e6
@@ -192,7 +199,9 @@ def measure_seed(res, args):
               f"{rec['generic_step_flops_per_member']:.0f} vs "
               f"{rec['fast_path_step_flops_per_member']:.0f}, M "
               f"{rec['generic_mass_matrix_flops_per_member']:.0f} vs "
-              f"{rec['fast_path_mass_matrix_flops_per_member']:.0f}", flush=True)
+              f"{rec['fast_path_mass_matrix_flops_per_member']:.0f}, forward dynamics "
+              f"{rec['generic_forward_dynamics_flops_per_member']:.0f} vs "
+              f"{rec['fast_path_forward_dynamics_flops_per_member']:.0f}", flush=True)
 
 
 def main(argv=None):
