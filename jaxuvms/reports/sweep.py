@@ -16,7 +16,11 @@ divergence flag and time, and per task:
   time of the steps with t >= 10 s), the max normal-force error over the hold (N) and the RMS
   tangential error ``sqrt((ISE_x + ISE_y) / T)`` (m, whole run). Both force errors cover the
   whole hold, the force transient after the approach included: they are not steady-state
-  errors.
+  errors;
+- triangle and force, on a floating base: the vehicle's drift, ``|p(T) - p(0)|`` (m), and its
+  final speed ``|v(T)|`` (m/s): no reference holds the vehicle in these tasks, only the
+  null-space damping of the task-space law, so an unmodelled constant force (buoyancy, the
+  current) moves it, and a speed that has not decayed at the end means it still drifts.
 
 Summary per controller (``summary.json``, ``report.md``), over the members that did not diverge
 (a diverged member is frozen at its last valid state, so its ISE is truncated and would flatter
@@ -119,6 +123,11 @@ def member_columns(result: dict, name: str) -> dict:
         col["max_force_error_hold"] = np.asarray(m["max_abs_error"][:, 3], np.float64)
         col["rms_tangential_error"] = np.sqrt(m["ise"][:, :2].sum(axis=1)
                                               / (config.n_steps * dt))
+    if task.name != "joint" and result.get("floating", True):  # no reference holds the vehicle
+        col["vehicle_drift_m"] = np.linalg.norm(np.asarray(m["zeta_change"][:, :3], np.float64),
+                                                axis=1)
+        col["vehicle_final_speed_m_s"] = np.linalg.norm(
+            np.asarray(m["final_xi"][:, :3], np.float64), axis=1)
     col.update({
         "rms_effort_total": np.sqrt(np.sum(m["rms_effort"] ** 2, axis=1)),
         "diverged": m["diverged"].astype(bool),
@@ -160,17 +169,26 @@ def ise_units(task) -> dict:
             "max_force_error_hold": f"N, max |{f_d:g} N - f_n| over the hold",
             "rms_tangential_error": "m, sqrt((ISE_x + ISE_y) / duration)",
         })
+    if task.name != "joint":
+        units.update({
+            "vehicle_drift_m": "m, |vehicle position at the end - at the start| (floating base)",
+            "vehicle_final_speed_m_s": "m/s, |vehicle linear velocity| at the end (floating "
+                                       "base)",
+        })
     return units
 
 
-def _described(task) -> tuple:
+def _described(result: dict) -> tuple:
     """The per-member quantities ``summarize`` describes, in report order."""
+    task = sweep_task(result)
     if task.name == "joint":
         return "ise_total", "ise_joints", "rms_effort_total"
+    drift = ("vehicle_drift_m", "vehicle_final_speed_m_s") if result.get("floating", True) \
+        else ()
     if task.name == "force":
         return ("ise_total", "ise_f_n_hold", "rms_force_error_hold", "max_force_error_hold",
-                "rms_tangential_error", "rms_effort_total")
-    return "ise_total", "rms_effort_total"
+                "rms_tangential_error", *drift, "rms_effort_total")
+    return "ise_total", *drift, "rms_effort_total"
 
 
 def summarize(result: dict) -> dict:
@@ -186,7 +204,7 @@ def summarize(result: dict) -> dict:
         m = result["members"][name]
         ok = ~col["diverged"]
         n, k = int(col["diverged"].size), int(col["diverged"].sum())
-        s = {key: describe(col[key][ok]) for key in _described(task)}
+        s = {key: describe(col[key][ok]) for key in _described(result)}
         s["ise_per_coordinate_mean"] = dict(zip(task.coordinates,
                                                 m["ise"][ok].mean(0).tolist())) \
             if ok.any() else None
@@ -262,10 +280,10 @@ def write_sweep_report(result: dict, summary: dict, out: Path) -> list[Path]:
     written.append(path)
     names = list(result["spec"].names)
     task = sweep_task(result)
-    derived = [k for k in _described(task) if k != "rms_effort_total"]
-    # one input per coordinate: a joint-space task's errors are its coordinates (a model's
-    # names), the Cartesian tasks drive the seed's nine
-    inputs = task.coordinates if task.name == "joint" else COORDINATES
+    derived = [k for k in _described(result) if k != "rms_effort_total"]
+    # one input per coordinate of the UVMS run (a model's names; a result made without them:
+    # a joint-space task's errors are its coordinates, the Cartesian tasks drive the seed's nine)
+    inputs = result.get("inputs") or (task.coordinates if task.name == "joint" else COORDINATES)
     path = out / "members.csv"
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)

@@ -10,8 +10,10 @@ initial-state offsets. The controller keeps one fixed nominal model, ``nominal_m
 scenario_plant(nominal), nominal)`` with ``SweepConfig.nominal`` ``"default"`` (the joint task's
 mismatch, SPEC section 7) or ``"matched"`` (Tables 3.1-3.2 without current, the model Chapter 4
 assumes): it does not know the sampled truth. Only the in-loop metrics are kept (ISE, IAE,
-max |e|, per entry of the task's error; RMS effort per input; divergence flag and step), so
-memory per member is constant in the horizon.
+max |e|, per entry of the task's error; RMS effort per input; divergence flag and step) and
+the end of the run (``zeta_change``: final minus initial ``zeta``; ``final_xi``: the final
+velocities; from which the report reads how far a floating vehicle drifted in the task-space
+tasks, where nothing holds its position), so memory per member is constant in the horizon.
 
 Engine. Members run in chunks of ``chunk``; each chunk is one jitted ``vmap`` of the closed
 loop, its member axis sharded over all local devices (``jax.sharding.Mesh`` with one axis,
@@ -110,7 +112,8 @@ from jaxuvms.control.interface import flat_fields
 from jaxuvms.control.rollout import DEFAULT_MAX_ABS
 from jaxuvms.dynamics import DEFAULT_DT, Model
 from jaxuvms.studies.cluster import DEFAULT_BARRIER_TIMEOUT, MAX_TIMEOUT, barrier
-from jaxuvms.studies.models import ModelTask, model_digest, model_task
+from jaxuvms.studies.constants import COORDINATES
+from jaxuvms.studies.models import ModelTask, coordinates, model_digest, model_task
 from jaxuvms.studies.progress import compiling, phase
 from jaxuvms.studies.run_store import RunFolder
 from jaxuvms.studies.scenarios import TASKS, get_task
@@ -125,8 +128,9 @@ from jaxuvms.studies.uncertainty import (
     sample_model_ensemble,
 )
 
-FORMAT = "jaxuvms-sweep/1"
-MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step")
+FORMAT = "jaxuvms-sweep/2"  # /2: chunks hold zeta_change and final_xi
+MEMBER_FIELDS = ("ise", "iae", "max_abs_error", "rms_effort", "diverged", "diverged_step",
+                 "zeta_change", "final_xi")
 METHODS = ("rk4", "euler")
 MAX_CHUNK = 1 << 20  # members per compiled batch
 MAX_WORKERS = 64  # host threads running chunks at once
@@ -269,20 +273,23 @@ def manifest(config: SweepConfig, spec: UncertaintySpec, params: dict) -> dict:
 @functools.lru_cache(maxsize=None)
 def result_bytes(config: SweepConfig, spec: UncertaintySpec, n_dof: int = 9) -> int:
     """An upper estimate of the host memory a whole sweep's results take: per member, each
-    controller's four metrics (at most ``max(9, n_dof)`` coordinates each), its divergence flag
-    and step, and the member's factor draws and initial state, all 8-byte numbers."""
+    controller's four metrics and its final ``zeta_change`` and ``xi`` (at most ``max(9,
+    n_dof)`` coordinates each), its divergence flag and step, and the member's factor draws and
+    initial state, all 8-byte numbers."""
     n = max(9, n_dof)
-    per_member = len(config.controllers) * (4 * n + 2) + len(spec.factors) + 2 * n
+    per_member = len(config.controllers) * (6 * n + 2) + len(spec.factors) + 2 * n
     return 8 * per_member * config.members
 
 
 def _chunk_function(task, controller, n_steps: int, method: str):
-    """jit of ``task.run`` vmapped over (plant, state0); metrics only (decimation n_steps)."""
+    """jit of ``task.run`` vmapped over (plant, state0); metrics and the final state only
+    (decimation n_steps)."""
 
     def member(ctrl_params, nominal, p, s, dt, max_abs):
         res = task.run(controller, ctrl_params, nominal, p, s, n_steps, dt,
                        decimation=n_steps, max_abs=max_abs, method=method)
-        return res.metrics, res.diverged, res.diverged_step
+        return (res.metrics, res.diverged, res.diverged_step, res.final.zeta - s.zeta,
+                res.final.xi)
 
     return jax.jit(jax.vmap(member, in_axes=(None, None, 0, 0, None, None)))
 
@@ -325,9 +332,13 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
     (``jaxuvms.cluster.barrier``).
     Returns ``{"complete": bool, "config", "spec", "manifest", "members": {controller:
     {"indices", "unit", "ise", "iae", "max_abs_error", "rms_effort", "diverged",
-    "diverged_step"}}, "timing": {...}}``; ``config`` is the validated one (controllers and
-    duration filled in from the task); ``ise``, ``iae`` and ``max_abs_error`` have one column
-    per entry of the task's error (``Task.coordinates``), ``rms_effort`` one per input (9).
+    "diverged_step", "zeta_change", "final_xi"}}, "floating": bool, "timing": {...}}``;
+    ``config`` is the validated one (controllers and duration filled in from the task);
+    ``ise``, ``iae`` and ``max_abs_error`` have one column per entry of the task's error
+    (``Task.coordinates``), ``rms_effort``, ``zeta_change`` (final minus initial ``zeta``, of
+    a diverged member its last valid state's) and ``final_xi`` one per input (n_dof);
+    ``floating``: whether the first six are a vehicle's (the seed, a floating-base model);
+    ``inputs``: the names of the n_dof coordinates (and inputs).
     When incomplete, ``members`` holds what this process has (in member order).
     ``model``: any ``Model`` instead of the seed (module docstring); ``task``: the
     ``ModelTask`` it runs (default ``model_task(model, config.task)``; another start, e.g.),
@@ -414,14 +425,15 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
                     cparams, nominal, plant, state0, dt, max_abs).compile()
             compiled[name] = (fn, cparams)
         fn, cparams = compiled[name]
-        metrics, diverged, diverged_step = jax.device_get(
+        metrics, diverged, diverged_step, zeta_change, final_xi = jax.device_get(
             fn(cparams, nominal, plant, state0, dt, max_abs))
         n = len(chunks[c])
         arrays = {"indices": chunks[c], "unit": ens.unit,
                   "ise": metrics.ise[:n], "iae": metrics.iae[:n],
                   "max_abs_error": metrics.max_abs_error[:n],
                   "rms_effort": metrics.rms_effort[:n],
-                  "diverged": diverged[:n], "diverged_step": diverged_step[:n]}
+                  "diverged": diverged[:n], "diverged_step": diverged_step[:n],
+                  "zeta_change": zeta_change[:n], "final_xi": final_xi[:n]}
         arrays = {k: np.asarray(v) for k, v in arrays.items()}
         if folder is not None:
             folder.save(name, c, arrays)
@@ -491,7 +503,9 @@ def run_sweep(config: SweepConfig = SweepConfig(), spec: UncertaintySpec | None 
             parts = [by_chunk[c] for c in sorted(by_chunk)]
             members[name] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return {"complete": complete, "config": config, "spec": spec, "manifest": doc,
-            "members": members, "timing": timing, "task": task}
+            "members": members, "timing": timing, "task": task,
+            "floating": model is None or model.structure.base == "floating",
+            "inputs": COORDINATES if model is None else coordinates(model.structure)[0]}
 
 
 def _run_chunks(run_chunk, chunks, workers):

@@ -145,7 +145,11 @@ def test_force_report_gives_the_force_error_in_newtons(tmp_path):
     unit = sample_unit(SPEC, np.arange(3))
     members = {"indices": np.arange(3), "unit": unit, "ise": ise, "iae": ise,
                "max_abs_error": ise, "rms_effort": np.ones((3, 9)),
-               "diverged": np.zeros(3, bool), "diverged_step": np.full(3, config.n_steps)}
+               "diverged": np.zeros(3, bool), "diverged_step": np.full(3, config.n_steps),
+               "zeta_change": np.zeros((3, 9)), "final_xi": np.zeros((3, 9))}
+    members["zeta_change"][:, :3] = [[3.0, 4.0, 0.0], [0.0, 0.0, -2.0], [1.0, 2.0, 2.0]]
+    members["zeta_change"][:, 3:] = 7.0  # attitude and joints: not the vehicle's drift
+    members["final_xi"][:, :3] = [[0.0, 0.0, 0.1], [0.3, 0.0, 0.4], [0.0, 0.0, 0.0]]
     result = {"complete": True, "config": config, "spec": SPEC, "members": {"FC": members},
               "manifest": {"scenario": "force", "config": {**config.__dict__,
                                                            "controllers": ["FC"],
@@ -159,16 +163,53 @@ def test_force_report_gives_the_force_error_in_newtons(tmp_path):
                                rtol=1e-12)
     np.testing.assert_allclose(col["rms_tangential_error"],
                                np.sqrt(ise[:, :2].sum(1) / 12.0), rtol=1e-12)
+    np.testing.assert_allclose(col["vehicle_drift_m"], [5.0, 2.0, 3.0], rtol=1e-12)
+    np.testing.assert_allclose(col["vehicle_final_speed_m_s"], [0.1, 0.5, 0.0], rtol=1e-12)
     summary = summarize(result)
+    assert summary["controllers"]["FC"]["vehicle_drift_m"]["max"] == pytest.approx(5.0)
     assert summary["hold_time_s"] == pytest.approx(2.0)
     assert summary["controllers"]["FC"]["rms_force_error_hold"]["max"] == pytest.approx(5.0)
     assert summary["units"]["ise_f_n_hold"].startswith("N^2 s")
     write_sweep_report(result, summary, tmp_path)
     header = (tmp_path / "members.csv").read_text().splitlines()[0].split(",")
-    assert {"ise_f_n_hold", "rms_force_error_hold", "max_force_error_hold"} <= set(header)
+    assert {"ise_f_n_hold", "rms_force_error_hold", "max_force_error_hold",
+            "vehicle_drift_m", "vehicle_final_speed_m_s"} <= set(header)
     report = (tmp_path / "report.md").read_text()
     assert "**weighted**" in report and "mean RMS force error (N)" in report
     assert "| FC | 25.33 | 46.8 | 3.333 |" in report  # mean and P95 of ISE_f, mean RMS force
+
+
+def test_members_csv_names_a_models_inputs_and_a_fixed_base_has_no_drift(tmp_path):
+    """A synthetic triangle sweep of a 10-input model (a vehicle and four joints): members.csv
+    names the ten inputs, every row as long as the header; on a fixed base (``floating``
+    False) there is no vehicle drift column."""
+    config = SweepConfig(task="triangle", members=2, duration=1.0,
+                         controllers=("TS",)).validate()
+    names = ("x", "y", "z", "phi", "theta", "psi", "a", "b", "c", "d")
+    ise = np.full((2, 3), 1e-4)
+    members = {"indices": np.arange(2), "unit": sample_unit(SPEC, np.arange(2)), "ise": ise,
+               "iae": ise, "max_abs_error": ise, "rms_effort": np.ones((2, 10)),
+               "diverged": np.zeros(2, bool), "diverged_step": np.full(2, config.n_steps),
+               "zeta_change": np.ones((2, 10)), "final_xi": np.zeros((2, 10))}
+    for floating in (True, False):
+        result = {"complete": True, "config": config, "spec": SPEC,
+                  "members": {"TS": members}, "floating": floating, "inputs": names,
+                  "manifest": {"scenario": "triangle", "config": {**config.__dict__,
+                                                                  "controllers": ["TS"],
+                                                                  "n_steps": config.n_steps},
+                               "spec": SPEC.to_dict(), "gains_sha256": {}},
+                  "timing": {}}
+        out = tmp_path / str(floating)
+        write_sweep_report(result, summarize(result), out)
+        rows = (out / "members.csv").read_text().splitlines()
+        header = rows[0].split(",")
+        assert all(len(r.split(",")) == len(header) for r in rows[1:])
+        assert [h for h in header if h.startswith("rms_effort_")][:-1] == [
+            f"rms_effort_{c}" for c in names]
+        assert ("vehicle_drift_m" in header) == floating
+        if floating:
+            assert np.sqrt(3.0) == pytest.approx(float(rows[1].split(",")[
+                header.index("vehicle_drift_m")]))
 
 
 def test_cli_force_sweep_takes_fc_gains(tmp_path, force4, capsys):
