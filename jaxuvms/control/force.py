@@ -80,8 +80,8 @@ def default_params(dtype=None) -> ForceParams:
 def params_for(model, dtype=None) -> ForceParams:
     """Defaults of FC for any ``model`` (the seed's ``UVMSParams``: ``default_params``).
 
-    Rule: the motion loop takes ``task_space.params_for`` (rates, kept; a model without an arm
-    is refused). The force gains ``K_fp``, ``K_fv``, ``K_fi`` are kept: they command an
+    Rule: the motion loop takes ``task_space.params_for`` (rates, kept, and the null-space
+    posture stiffness ``K_0``; a model without an arm is refused). The force gains ``K_fp``, ``K_fv``, ``K_fi`` are kept: they command an
     acceleration (m/s^2 per N) that ``Lambda`` turns into force, so the normal force error
     obeys ``f~^(3) + k K_fv f~^(2) + k K_fp f~^(1) + k K_fi f~ = 0`` whatever the model's
     inertia (only the plane's stiffness k enters); the plane's normal and the stiffness
@@ -141,12 +141,14 @@ def update(params: ForceParams, state: ForceState, nominal, zeta, xi, reference,
     f_err = normal_force_error(params, f_contact)
     f_err_dot = touching * params.stiffness * jnp.dot(n, terms.x_dot)
     accel = accel_motion + contact * force_acceleration(params, f_err, f_err_dot, state.int_f)
-    tau = task_space.map_to_joint_space("adopted", mp.k_xi, terms, accel) \
+    k0_e, posture = task_space.posture_acceleration(mp, state.motion, nominal, zeta)
+    tau = task_space.map_to_joint_space("adopted", mp.k_xi, terms, accel, k0_e) \
         - terms.jac.T @ f_contact
     ptf_s = sel @ task_space.lyapunov_feedback(mp, int_e, e, e_dot)
     motion = task_space.TaskSpaceState(
         int_e=state.motion.int_e + dt * e,  # e = P_t e after contact: the normal part is frozen
-        weights=state.motion.weights + dt * task_space.weight_rate(mp, h, ptf_s))
+        weights=state.motion.weights + dt * task_space.weight_rate(mp, h, ptf_s),
+        posture=posture, posture_set=jnp.ones_like(state.motion.posture_set))
     return ForceState(motion=motion, int_f=state.int_f + dt * contact * f_err,
                       in_contact=contact), tau
 

@@ -20,7 +20,14 @@ and three ways of mapping the task-space command to ``tau`` (a static choice, on
 - ``TS_JT`` (4.3), (4.17): ``tau = J^T F_E``, no null-space term (the unstable case, Fig. 4.2).
 
 On the nominal model, ``J M^-1 N^T v = 0`` for every ``v``, so in every variant the task-space
-error obeys (4.8)/(4.18) and only the null-space motion differs. (4.31)-(4.32) are not used:
+error obeys (4.8)/(4.18) and only the null-space motion differs.
+
+Null-space posture (not in the text; ``k_0``, zero in ``default_params``): ``tau_0`` may also
+hold the posture of the first sample, ``tau_0 = H - M (k_xi xi + K_0 e_xi)`` in ``TS`` (and
+``-M (k_xi xi + K_0 e_xi)`` in ``TS_PRINTED``) with ``e_xi`` the displacement from it in velocity
+coordinates (``posture_acceleration``). The text's ``tau_0`` only damps the null space, so an
+unmodelled constant force there (buoyancy, weight, the current) drives the vehicle at a
+constant speed; ``params_for`` of a ``Model`` sets ``K_0`` by a stated rule. (4.31)-(4.32) are not used:
 they count ``K_v`` twice (SPEC section 5). In (4.8)/(4.18) the uncertainty is ``J M^-1 delta``
 (the text prints ``M^T``). The RBF network is the one of Sec. 3.2.2 ("a same neural network",
 Sec. 4.2.2): centres ``-2..2`` on every input, widths 1; with Fig. 4.3's sizes only the centre
@@ -40,12 +47,16 @@ import jax.scipy.linalg as jsl
 from jaxuvms.control.interface import Controller
 from jaxuvms.control.lyapunov import pid_lyapunov_blocks
 from jaxuvms.control.model_terms import (
+    SEED_N_DOF,
     check_reaches,
     end_effector_jacobian,
     end_effector_jacobian_dot_xi,
     end_effector_position,
     is_model,
     mass_matrix_and_bias,
+    n_base,
+    n_dof,
+    velocity_transform_times,
 )
 from jaxuvms.control.rbf import rbf_features, rbf_output
 
@@ -60,6 +71,7 @@ class TaskSpaceParams:
     k_v: jax.Array  # (3,) diagonal of K_v, 1/s
     k_i: jax.Array  # (3,) diagonal of K_i, 1/s^3
     k_xi: jax.Array  # () null-space damping k_xi of (4.12), 1/s
+    k_0: jax.Array  # (n_dof,) null-space posture stiffness K_0 (diagonal), 1/s^2; 0: the text's
     q: jax.Array  # () Q = q I_9 of (4.23)
     gamma: jax.Array  # () adaptation rate of (4.27)
     w0: jax.Array  # () W(0) = w0 * eye(5, 3)
@@ -71,14 +83,16 @@ class TaskSpaceParams:
 class TaskSpaceState:
     int_e: jax.Array  # (3,) integral of the end-effector error, m s
     weights: jax.Array  # (5, 3) W
+    posture: jax.Array  # (n_dof,) zeta_0, the posture K_0 holds: zeta at the first sample
+    posture_set: jax.Array  # () 1.0 once ``posture`` holds the first sample's zeta, else 0.0
 
 
 def default_params(dtype=None) -> TaskSpaceParams:
-    """The dissertation's values (4.35) and Sec. 4.2.4."""
+    """The dissertation's values (4.35) and Sec. 4.2.4 (no posture term: ``K_0 = 0``)."""
     f = lambda x: jnp.asarray(x, dtype)  # noqa: E731
     return TaskSpaceParams(
         k_p=f([10.0, 10.0, 10.0]), k_v=f([5.0, 5.0, 5.0]), k_i=f([5.0, 5.0, 5.0]),
-        k_xi=f(20.0), q=f(100.0), gamma=f(20.0), w0=f(0.001),
+        k_xi=f(20.0), k_0=f([0.0] * SEED_N_DOF), q=f(100.0), gamma=f(20.0), w0=f(0.001),
         rbf_centres=f([-2.0, -1.0, 0.0, 1.0, 2.0]), rbf_widths=f([1.0] * 5),
     )
 
@@ -91,16 +105,49 @@ def params_for(model, dtype=None) -> TaskSpaceParams:
     1/s, ``K_i`` 1/s^3; ``k_xi`` 1/s, multiplying ``M xi``; ``Q``, ``gamma`` and the RBF of an
     acceleration-like compensator): ``Lambda`` and ``M`` carry the model's inertia, so the
     gains are kept, and the network's sizes (9 inputs, 3 outputs) are the task space's, not
-    the model's. A ``Model`` without an arm is refused (``model_terms.check_reaches``)."""
+    the model's. A ``Model`` without an arm is refused (``model_terms.check_reaches``).
+
+    Posture (not in the text): on a ``Model`` the null space also holds the first sample's
+    posture, ``K_0 = (k_xi^2 / 4) I`` (1/s^2, one entry per coordinate): with ``k_xi`` the
+    null-space motion obeys ``e'' + k_xi e' + K_0 e = 0``, critically damped, both poles at
+    ``-k_xi / 2``. With the text's damping alone an unmodelled constant force in the null
+    space (a buoyancy error, the current) moves the vehicle at a constant speed ``a / k_xi``
+    for the whole task, whatever the vehicle's size; with ``K_0`` it is held ``a / K_0`` off its
+    start (``jaxuvms sweep --model bluerov2-alpha5 --task force``: README, "Your own UVMS"). The
+    seed's ``UVMSParams`` keep the dissertation's law, ``K_0 = 0``."""
     check_reaches("model", model)
-    return default_params(dtype or (model.params.mass.dtype if is_model(model) else None))
+    if not is_model(model):
+        return default_params(dtype)
+    params = default_params(dtype or model.params.mass.dtype)
+    k_0 = jnp.full(n_dof(model), 0.25 * params.k_xi ** 2, params.k_xi.dtype)
+    return params.replace(k_0=k_0)
 
 
 def init(params: TaskSpaceParams) -> TaskSpaceState:
-    """Zero integral; ``W = w0 * eye(5, 3)`` (Sec. 4.2.4)."""
-    m = params.rbf_centres.shape[0]
-    return TaskSpaceState(int_e=jnp.zeros(3, params.k_p.dtype),
-                          weights=params.w0 * jnp.eye(m, 3, dtype=params.k_p.dtype))
+    """Zero integral; ``W = w0 * eye(5, 3)`` (Sec. 4.2.4); the posture not yet set."""
+    m, dtype = params.rbf_centres.shape[0], params.k_p.dtype
+    return TaskSpaceState(int_e=jnp.zeros(3, dtype),
+                          weights=params.w0 * jnp.eye(m, 3, dtype=dtype),
+                          posture=jnp.zeros(params.k_0.shape, dtype),
+                          posture_set=jnp.zeros((), dtype))
+
+
+def posture_acceleration(params: TaskSpaceParams, state: TaskSpaceState, nominal, zeta):
+    """``K_0 e_xi`` (n_dof,) and the posture held: ``e_xi = J_I^b(zeta) (zeta - zeta_0)``
+    (2.12; the base's Euler-angle differences wrapped to [-pi, pi)), the displacement from the
+    posture ``zeta_0`` in the velocity coordinates ``M`` acts on; ``zeta_0`` is ``zeta`` at the
+    first sample (``state.posture_set``). Its sizes must be the model's (``k_0``: n_dof)."""
+    if params.k_0.shape != (n_dof(nominal),):
+        raise ValueError(f"k_0: must have one entry per coordinate of the nominal model "
+                         f"({n_dof(nominal)}), got shape {params.k_0.shape} (params_for(model) "
+                         "sizes it)")
+    posture = jnp.where(state.posture_set > 0, state.posture, zeta)
+    error = zeta - posture
+    base = n_base(nominal)
+    if base:
+        angles = error[3:6]
+        error = error.at[3:6].set(angles - 2.0 * jnp.pi * jnp.round(angles / (2.0 * jnp.pi)))
+    return params.k_0 * velocity_transform_times(nominal, zeta, error), posture
 
 
 class TaskSpaceTerms(NamedTuple):
@@ -149,21 +196,29 @@ def task_space_terms(nominal, zeta, xi) -> TaskSpaceTerms:
                           bias=bias, minv_jt=minv_jt, lam=lam)
 
 
-def map_to_joint_space(mapping: str, k_xi, terms: TaskSpaceTerms, accel):
+def map_to_joint_space(mapping: str, k_xi, terms: TaskSpaceTerms, accel, posture=None):
     """``tau`` (n_dof,) for the commanded task-space acceleration ``accel`` (3,) of (4.17)'s
     bracket.
 
     ``mapping`` (static): ``"adopted"``, ``"printed"`` or ``"plain"``; see the module docstring.
+    ``posture`` (n_dof,): ``K_0 e_xi`` (``posture_acceleration``), added to ``k_xi xi`` in
+    ``tau_0`` (adopted and printed; ``plain`` has no null-space term); None: the text's
+    ``tau_0``, unchanged to the bit.
     """
     jt, lam = terms.jac.T, terms.lam
     damping = k_xi * (terms.mass @ terms.xi)  # -tau_0 of (4.12)
+    if posture is not None:
+        damping = damping + terms.mass @ posture
     if mapping == "adopted":  # tau = H + J^T Lambda (a - J_dot xi) - N^T k_xi M xi
         n_t = null_space_projector_transpose(terms.jac, lam, terms.minv_jt)
         return terms.bias + jt @ (lam @ (accel - terms.jdot_xi)) - n_t @ damping
     # (4.17): F_E = Lambda a + Lambda (J M^-1 H - J_dot xi)
     f_e = lam @ (accel + terms.minv_jt.T @ terms.bias - terms.jdot_xi)
     if mapping == "printed":  # (4.14) = (4.10)-(4.13): J^T F_E + N^T tau_0
-        return jt @ f_e + k_xi * (jt @ (lam @ terms.x_dot)) - damping
+        tau = jt @ f_e + k_xi * (jt @ (lam @ terms.x_dot)) - damping
+        if posture is not None:  # N^T M p = M p - J^T Lambda J p
+            tau = tau + jt @ (lam @ (terms.jac @ posture))
+        return tau
     if mapping == "plain":  # (4.3)
         return jt @ f_e
     raise ValueError(f"mapping: must be one of {MAPPINGS}, got {mapping!r}")
@@ -203,10 +258,12 @@ def update(params: TaskSpaceParams, state: TaskSpaceState, nominal, zeta, xi, re
     h = rbf_features(rbf_input(state.int_e, e, e_dot), params.rbf_centres, params.rbf_widths)
     accel = commanded_acceleration(params, reference, state.int_e, e, e_dot,
                                    rbf_output(state.weights, h))  # (4.15), (4.17)
-    tau = map_to_joint_space(mapping, params.k_xi, terms, accel)
+    k0_e, posture = posture_acceleration(params, state, nominal, zeta)
+    tau = map_to_joint_space(mapping, params.k_xi, terms, accel, k0_e)
     weights = state.weights + dt * weight_rate(
         params, h, lyapunov_feedback(params, state.int_e, e, e_dot))
-    return TaskSpaceState(int_e=state.int_e + dt * e, weights=weights), tau
+    return TaskSpaceState(int_e=state.int_e + dt * e, weights=weights, posture=posture,
+                          posture_set=jnp.ones_like(state.posture_set)), tau
 
 
 def end_effector_output(plant, zeta, xi):

@@ -46,6 +46,7 @@ FORMAT = "jaxuvms-gains/1"
 # fields whose sign is free (last component of the dotted name): initial weights, centres, and
 # the force task's desired force and plane normal
 FREE_SIGN_FIELDS = frozenset({"w0", "phi0", "rbf_centres", "fuzzy_centres", "f_d", "normal"})
+NONNEGATIVE_FIELDS = frozenset({"k_0"})  # TS's posture stiffness: 0 is the text's law
 
 
 def _check_controller(name):
@@ -92,7 +93,11 @@ def _check_values(controller: str, fields: dict, reference: dict) -> None:
         if field.rpartition(".")[2] == "normal" and abs(np.linalg.norm(value) - 1) > 1e-9:
             raise ValueError(f"controllers.{controller}.{field}: must be a unit vector, got "
                              f"norm {np.linalg.norm(value):g}")
-        if field.rpartition(".")[2] not in FREE_SIGN_FIELDS and not np.all(value > 0):
+        name = field.rpartition(".")[2]
+        if name in NONNEGATIVE_FIELDS and not np.all(value >= 0):
+            raise ValueError(f"controllers.{controller}.{field}: must be >= 0, got "
+                             f"min {value.min():g}")
+        if name not in FREE_SIGN_FIELDS | NONNEGATIVE_FIELDS and not np.all(value > 0):
             raise ValueError(f"controllers.{controller}.{field}: gains must be > 0, got "
                              f"min {value.min():g}")
 

@@ -83,11 +83,16 @@ def test_seed_model_task_space_and_force_laws_equal_the_seed(rng):
 
 
 def test_params_for_rule():
-    """TS: the seed's gains on every model; FC: the seed's force gains, f_d scaled by the
-    total mass; the seed's UVMSParams get default_params."""
+    """TS: the seed's gains on every model, and the null-space posture stiffness K_0 =
+    k_xi^2/4 per coordinate; FC: the seed's force gains, f_d scaled by the total mass; the
+    seed's UVMSParams get default_params (K_0 = 0)."""
     m = model_io.load("bluerov2-alpha5")
     ts, seed_ts = task_space.TS.params_for(m), task_space.default_params()
-    for a, b in zip(jax.tree_util.tree_leaves(ts), jax.tree_util.tree_leaves(seed_ts)):
+    np.testing.assert_array_equal(ts.k_0, np.full(10, 100.0))
+    np.testing.assert_array_equal(seed_ts.k_0, np.zeros(9))
+    np.testing.assert_array_equal(task_space.TS.params_for(dyn.seed_uvms()).k_0, np.zeros(9))
+    for a, b in zip(jax.tree_util.tree_leaves(ts.replace(k_0=seed_ts.k_0)),
+                    jax.tree_util.tree_leaves(seed_ts)):
         np.testing.assert_array_equal(a, b)
     fc, seed_fc = force.FC.params_for(m), force.default_params()
     for name in ("k_fp", "k_fv", "k_fi", "normal", "stiffness"):

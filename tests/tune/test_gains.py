@@ -110,6 +110,11 @@ def test_nested_force_gains_checked_by_dotted_name(tmp_path):
     with pytest.raises(ValueError, match=r"FC.motion.k_v: gains must be > 0"):
         load_gains(_write(tmp_path, doc))
     doc = json.loads(path.read_text())
+    assert doc["controllers"]["FC"]["motion.k_0"] == [0.0] * 9  # the text's law: 0 is allowed
+    doc["controllers"]["FC"]["motion.k_0"] = [1.0] * 8 + [-1.0]
+    with pytest.raises(ValueError, match=r"FC.motion.k_0: must be >= 0, got min -1"):
+        load_gains(_write(tmp_path, doc))
+    doc = json.loads(path.read_text())
     doc["controllers"]["FC"]["normal"] = [0.0, 0.0, 2.0]
     with pytest.raises(ValueError, match="FC.normal: must be a unit vector"):
         load_gains(_write(tmp_path, doc))
