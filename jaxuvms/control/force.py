@@ -81,21 +81,30 @@ def params_for(model, dtype=None) -> ForceParams:
     """Defaults of FC for any ``model`` (the seed's ``UVMSParams``: ``default_params``).
 
     Rule: the motion loop takes ``task_space.params_for`` (rates, kept, and the null-space
-    posture stiffness ``K_0``; a model without an arm is refused). The force gains ``K_fp``, ``K_fv``, ``K_fi`` are kept: they command an
-    acceleration (m/s^2 per N) that ``Lambda`` turns into force, so the normal force error
-    obeys ``f~^(3) + k K_fv f~^(2) + k K_fp f~^(1) + k K_fi f~ = 0`` whatever the model's
-    inertia (only the plane's stiffness k enters); the plane's normal and the stiffness
-    estimate ``k_hat`` are the environment's, kept. The desired force ``f_d`` scales with the
-    model's total mass (``sum(mass)``, kg) over the seed's 225 kg: the seed's 200 N is 0.091 of
-    its weight, and a 15 kg vehicle pressing 200 N would push with more than its own weight;
-    the same fraction presses every model alike.
+    posture stiffness ``K_0``; a model without an arm is refused). The desired force ``f_d``
+    scales with the model's total mass (``sum(mass)``, kg) over the seed's 225 kg, ``r = m /
+    225 kg``: the seed's 200 N is 0.091 of its weight, and a 15 kg vehicle pressing 200 N would
+    push with more than its own weight; the same fraction presses every model alike. The force
+    gains ``K_fp``, ``K_fv``, ``K_fi`` (m/s^2 per N, an acceleration that ``Lambda`` turns into
+    force) scale by ``1 / r``, so that a force error of a given fraction of ``f_d`` commands the
+    seed's acceleration: an unmodelled acceleration along the normal (a weight or buoyancy
+    error, the same fraction of g on any model) needs that authority once contact freezes the
+    normal position loop. Kept as printed, they gave bluerov2-alpha5 (r = 0.066) 1/15 of it:
+    0.13 m/s^2 at a 13 N error, against ~0.7 m/s^2 of mismatch in a sampled plant, and the
+    tool fell off the plane (README, "Your own UVMS"). With an exact model the normal force
+    error obeys ``f~^(3) + k K_fv f~^(2) + k K_fp f~^(1) + k K_fi f~ = 0`` (k the plane's
+    stiffness): the seed's ``s^3 + 50 s^2 + 100 s + 50`` has its slow pair near ``-1`` 1/s and
+    a fast pole near ``-48``; scaling the three gains by ``1 / r`` keeps the slow pair and
+    moves the fast pole to about ``-50 / r`` (-760 1/s on bluerov2-alpha5, 0.76 per 1 ms step).
+    The plane's normal and the stiffness estimate ``k_hat`` are the environment's, kept.
     """
     if not is_model(model):
         return default_params(dtype)
     dtype = dtype or model.params.mass.dtype
     seed = default_params(dtype)
     ratio = jnp.sum(model.params.mass) / jnp.sum(seed_uvms(dtype).mass)
-    return seed.replace(motion=task_space.params_for(model, dtype), f_d=seed.f_d * ratio)
+    return seed.replace(motion=task_space.params_for(model, dtype), f_d=seed.f_d * ratio,
+                        k_fp=seed.k_fp / ratio, k_fv=seed.k_fv / ratio, k_fi=seed.k_fi / ratio)
 
 
 def init(params: ForceParams) -> ForceState:

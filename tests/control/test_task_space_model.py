@@ -84,8 +84,8 @@ def test_seed_model_task_space_and_force_laws_equal_the_seed(rng):
 
 def test_params_for_rule():
     """TS: the seed's gains on every model, and the null-space posture stiffness K_0 =
-    k_xi^2/4 per coordinate; FC: the seed's force gains, f_d scaled by the total mass; the
-    seed's UVMSParams get default_params (K_0 = 0)."""
+    k_xi^2/4 per coordinate; FC: f_d scaled by the total mass and the force gains by its
+    inverse; the seed's UVMSParams get default_params (K_0 = 0)."""
     m = model_io.load("bluerov2-alpha5")
     ts, seed_ts = task_space.TS.params_for(m), task_space.default_params()
     np.testing.assert_array_equal(ts.k_0, np.full(10, 100.0))
@@ -95,11 +95,18 @@ def test_params_for_rule():
                     jax.tree_util.tree_leaves(seed_ts)):
         np.testing.assert_array_equal(a, b)
     fc, seed_fc = force.FC.params_for(m), force.default_params()
-    for name in ("k_fp", "k_fv", "k_fi", "normal", "stiffness"):
+    for name in ("normal", "stiffness"):
         np.testing.assert_array_equal(getattr(fc, name), getattr(seed_fc, name))
     ratio = float(np.sum(m.params.mass)) / 225.0
     np.testing.assert_allclose(fc.f_d, np.asarray(seed_fc.f_d) * ratio, rtol=1e-12)
     assert 10.0 < float(fc.f_d[2]) < 16.0
+    for name in ("k_fp", "k_fv", "k_fi"):  # K_f f_d, the acceleration at a relative error, kept
+        np.testing.assert_allclose(getattr(fc, name), getattr(seed_fc, name) / ratio,
+                                   rtol=1e-12)
+    np.testing.assert_allclose(fc.k_fp * fc.f_d[2], seed_fc.k_fp * seed_fc.f_d[2], rtol=1e-12)
+    fc_seed_model = force.FC.params_for(seed_model())
+    for name in ("k_fp", "k_fv", "k_fi"):
+        np.testing.assert_array_equal(getattr(fc_seed_model, name), getattr(seed_fc, name))
     np.testing.assert_array_equal(force.FC.params_for(seed_model()).f_d, seed_fc.f_d)
     np.testing.assert_array_equal(force.FC.params_for(dyn.seed_uvms()).f_d, seed_fc.f_d)
 

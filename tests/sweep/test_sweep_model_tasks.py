@@ -193,12 +193,11 @@ def test_triangle_sweep_with_a_models_gains_and_a_refused_resume_of_another_task
 @pytest.mark.slow
 def test_force_sweep_on_bluerov2_alpha5_makes_contact():
     """FC on the force task carried over to bluerov2-alpha5, 2 members, 10.4 s at 2 ms (the
-    10 s approach, then 0.4 s of pressing): finite metrics; contact is made: off the plane
-    the hold's error is f_d at every step (IAE f_d times the hold), member 1's differs and
-    exceeds f_d at some step, i.e. it presses with more than 2 f_d there (it overshoots).
-    (Member 0 reaches the plane near 8.9 s and is thrown off it, 0.21 m below it at 9.6 s,
-    so its error is f_d throughout the hold: FC with params_for's gains under the sampled
-    mismatch, a finding of the sweep, not asserted.)"""
+    10 s approach, then 0.4 s of pressing): finite metrics; both members press on the plane
+    through the hold: off it the hold's error would be f_d at every step (IAE f_d times the
+    hold), and each member's IAE is below half of that. (With the printed force gains, not
+    scaled by the mass ratio, member 0 touched the plane near 8.96 s and fell off it, its
+    error f_d throughout the hold: ``force.params_for``'s docstring.)"""
     rov = model_io.load(ROV)
     result = run_sweep(SweepConfig(task="force", members=2, chunk=2, duration=10.4, dt=2e-3),
                        model=rov, progress=False)
@@ -207,8 +206,7 @@ def test_force_sweep_on_bluerov2_alpha5_makes_contact():
     assert result["complete"] and not np.any(m["diverged"])
     assert np.all(np.isfinite(m["ise"])) and np.all(np.isfinite(m["rms_effort"]))
     hold = 0.4  # s: the 200 steps k with k dt >= 10 s, of 5200
-    assert abs(m["iae"][1, 3] - f_d * hold) > 1e-3 * f_d * hold, m["iae"][:, 3]  # f_n > 0
-    assert m["max_abs_error"][1, 3] > f_d  # |f_d - f_n| > f_d: f_n > 2 f_d at that step
+    assert np.all(m["iae"][:, 3] < 0.5 * f_d * hold), m["iae"][:, 3]  # pressing, both
     assert np.all(m["ise"][:, 3] > 0)
     assert result["manifest"]["task"]["plane_point"] == model_task(rov, "force").describe()[
         "plane_point"]
