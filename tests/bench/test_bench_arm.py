@@ -239,7 +239,11 @@ def test_vmap_over_servo_parameters_equals_a_loop(params):
     for i in range(3):
         single = _step(jax.tree_util.tree_map(lambda x: x[i], batch), state, servo)
         np.testing.assert_allclose(batched.q[i], single.q, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(batched.dq[i], single.dq, rtol=1e-12, atol=1e-15)
+        # dq: to 1e-12 of its largest entry. The batched and the single program round
+        # differently (1e-16), and the step's Coulomb friction, steep within its 0.01 rad/s
+        # width, amplifies that in a slow joint (3.5e-13 rad/s on 0.04 measured).
+        np.testing.assert_allclose(batched.dq[i], single.dq, rtol=0,
+                                   atol=1e-12 * float(np.abs(single.dq).max()))
     # The perturbation matters: a steeper slope lags more.
     assert not np.allclose(batched.q[0], batched.q[2])
 
