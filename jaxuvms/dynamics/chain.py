@@ -182,13 +182,13 @@ def _axis(joint):
     return tuple(float(a) for a in joint.axis)
 
 
-def _axis_rotation(joint, angle):
-    """Rotation (rows of scalars) by ``angle`` about the joint's unit axis: a coordinate axis
+def _axis_rotation(joint, c, s):
+    """Rotation (rows of scalars) by the angle of cosine ``c`` and sine ``s`` about the joint's
+    unit axis: a coordinate axis
     ``k`` gives ``Rx``/``Ry``/``Rz`` with its structural zeros and one (the column ``k`` is
     ``e_k``, the columns ``i, j`` are ``(c e_i + s e_j, -s e_i + c e_j)``, ``(i, j, k)``
     cyclic); another axis ``a`` Rodrigues' ``I + sin S(a) + (1 - cos) S(a)^2``, ``S(a)``
     static."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
     k = joint.coordinate_axis
     if k is not None:
         i, j = (k + 1) % 3, (k + 2) % 3
@@ -204,14 +204,15 @@ def _axis_rotation(joint, angle):
                             _prod(one_c, sk2[r][cc])) for cc in range(3)) for r in range(3))
 
 
-def _placement(model: Model, j: int, q):
+def _placement(model: Model, j: int, q, cos_sin=None):
     """``(R, r)`` of joint ``j``'s child frame in its parent at joint position ``q`` (rows of
-    scalars, 3-vector)."""
+    scalars, 3-vector); ``cos_sin`` a revolute joint's ``(cos q, sin q)`` where computed."""
     joint = model.structure.joints[j]
     rot0 = _entries(model.params.joint_rotation[j])
     pos = _entries(model.params.joint_position[j])
     if joint.kind == "revolute":
-        return _mm(rot0, _axis_rotation(joint, q)), pos
+        c, s = (jnp.cos(q), jnp.sin(q)) if cos_sin is None else cos_sin
+        return _mm(rot0, _axis_rotation(joint, c, s)), pos
     return rot0, _add(pos, _mv(rot0, _scale(q, _axis(joint))))
 
 
@@ -279,15 +280,22 @@ def _forward_kinematics(model: Model, zeta, one):
     st, p = model.structure, model.params
     nb0 = _n_base(st)
     current = _entries(p.current)
+    # every angle's cosine and sine stored once: fused into each kernel that read them,
+    # XLA:CPU computed them again there (the seed's RK4 step: 115 sines and cosines in its
+    # program, 25 with this stage; benchmarks/README.md, "Generic dynamics")
+    angles = (list(zeta[3:6]) if st.base == "floating" else []) + [
+        zeta[nb0 + j] for j, joint in enumerate(st.joints) if joint.kind == "revolute"]
+    cos_sin = iter(_cut([(jnp.cos(a), jnp.sin(a)) for a in angles], one, "trig"))
     if st.base == "floating":
-        angles = zeta[3:6]
-        r_v = sc.vehicle_rotation([jnp.sin(a) for a in angles], [jnp.cos(a) for a in angles])
+        euler = [next(cos_sin) for _ in range(3)]
+        r_v = sc.vehicle_rotation([e[1] for e in euler], [e[0] for e in euler])
         down, v_c = [r_v[2]], [_mtv(r_v, current)]
     else:
         down, v_c = [(0.0, 0.0, 1.0)], [current]
     placements = []
-    for j in range(st.n_joints):
-        rot, r = _cut(_placement(model, j, zeta[nb0 + j]), one, "placement")
+    for j, joint in enumerate(st.joints):
+        trig = next(cos_sin) if joint.kind == "revolute" else None
+        rot, r = _cut(_placement(model, j, zeta[nb0 + j], trig), one, "placement")
         parent = st.parents[j]
         placements.append((rot, r))
         d, c = _cut((_mtv(rot, down[parent]), _mtv(rot, v_c[parent])), one, "kinematics")
