@@ -1,6 +1,7 @@
 """least_squares against problems with a known answer: linear regression (the textbook OLS
-estimate, covariance s^2 (X^T X)^-1 and exact t intervals), a noise-free exponential decay, and
-columns the data cannot determine."""
+estimate, covariance s^2 (X^T X)^-1 and exact t intervals), a noise-free exponential decay,
+columns the data cannot determine, and the delete-one-block jackknife (exact refits of a
+linear model; coverage under correlated noise)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -137,3 +138,70 @@ def test_marginal_is_the_covariance_sub_block(rng):
     np.testing.assert_array_equal(sub.covariance, fit.covariance[np.ix_([2, 0], [2, 0])])
     np.testing.assert_array_equal(sub.interval, fit.interval[[2, 0]])
     assert sub.s2 == fit.s2 and sub.n_residuals == fit.n_residuals
+
+
+# -- the delete-one-block jackknife covariance ---------------------------------------------------
+
+def _blocks(n_blocks=30, length=10):
+    t = np.arange(n_blocks * length)
+    X = np.stack([np.ones(t.size), np.sin(2 * np.pi * t / 37.0), np.cos(2 * np.pi * t / 53.0)], 1)
+    return t // length, X
+
+
+def test_jackknife_equals_refits_without_each_block(rng):
+    """For a linear model each linearised deletion is exact: the covariance equals
+    ``(G - 1) / G sum_g (b_(g) - mean)(b_(g) - mean)^T`` of the OLS refits without block g, and
+    the intervals use t at G - 1 degrees of freedom."""
+    block, X = _blocks(8, 6)
+    y = X @ np.array([1.0, -2.0, 0.7]) + rng.normal(size=block.size)
+    fit = _linear_fit(X, y, blocks=block, max_relative_std=np.inf)
+    refits = np.array([np.linalg.lstsq(X[block != g], y[block != g], rcond=None)[0]
+                       for g in range(8)])
+    centred = refits - refits.mean(axis=0)
+    np.testing.assert_allclose(fit.covariance, 7 / 8 * centred.T @ centred, rtol=1e-8)
+    half = scipy.stats.t.ppf(0.975, 7) * np.sqrt(np.diag(fit.covariance))
+    np.testing.assert_allclose(fit.interval[:, 1] - fit.theta, half, rtol=1e-9)
+    assert fit.covariance_kind == "block-jackknife" and fit.n_blocks == 8
+
+
+def test_jackknife_intervals_cover_under_correlated_noise_where_gauss_newton_does_not(rng):
+    """AR(1) noise (rho 0.7) within 30 blocks of 10 samples, smooth regressors: 200 draws x 3
+    parameters (600 trials, binomial std 1.2 % at 90 %). The Gauss-Newton 90 % intervals
+    cover about 57 % (correlated samples count less than once each); the jackknife's about
+    88 % (a numpy prototype of 400 draws: 57.3 % and 88.5 %)."""
+    block, X = _blocks()
+    t = np.arange(block.size)
+    lag = np.abs(t[:, None] - t[None, :])
+    chol = np.linalg.cholesky(np.where(block[:, None] == block[None, :], 0.7 ** lag, 0.0))
+    Xj = jnp.asarray(X)
+    gn, jackknife = [], []
+    for _ in range(200):
+        y = jnp.asarray(chol @ rng.normal(size=t.size))
+        for hits, kw in ((gn, {}), (jackknife, {"blocks": block})):
+            fit = least_squares(_affine_residual, np.zeros(3), names="abc", args=(Xj, y),
+                                level=0.9, max_relative_std=np.inf, **kw)
+            hits.append((fit.interval[:, 0] <= 0.0) & (0.0 <= fit.interval[:, 1]))
+    assert np.mean(gn) < 0.66 and 0.84 < np.mean(jackknife) < 0.96, (np.mean(gn),
+                                                                      np.mean(jackknife))
+
+
+def test_a_parameter_one_block_alone_determines_gets_no_jackknife_interval(rng):
+    """A regressor that is non-zero in one block only: without that block nothing fixes it."""
+    block, X = _blocks(5, 8)
+    Xa = np.concatenate([X, np.where(block == 2, 1.0, 0.0)[:, None]], axis=1)
+    fit = _linear_fit(Xa, Xa @ np.ones(4) + 0.1 * rng.normal(size=block.size), blocks=block,
+                      theta0=np.full(4, 0.5))
+    assert np.isinf(fit.std[3]) and np.all(np.isinf(fit.interval[3]))
+    assert np.all(np.isfinite(fit.std[:3]))
+
+
+@pytest.mark.parametrize("blocks, match", [
+    (np.zeros(5, int), r"blocks: must be \(30,\) integers"),
+    (np.zeros(30), r"blocks: must be \(30,\) integers"),
+    (np.zeros(30, int), "blocks: needs at least 2 distinct blocks"),
+])
+def test_bad_blocks_named(blocks, match, rng):
+    _, X = _blocks(3, 10)
+    with pytest.raises(ValueError, match=match):
+        least_squares(_affine_residual, np.zeros(3), names="abc",
+                      args=(jnp.asarray(X), jnp.asarray(rng.normal(size=30))), blocks=blocks)

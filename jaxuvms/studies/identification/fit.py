@@ -27,6 +27,18 @@ scale: the covariance below rescales by the residual's own variance either way).
   covariance is ``s^2 (J_I^T J_I)^-1`` over the identifiable columns ``I`` (the others held at
   their fitted values). A caller that wants a model should hold the unidentifiable ones at
   prior values and fit again (``jaxuvms.studies.identification.vehicle`` does).
+- Correlated residuals (``blocks``): where the residuals are not white (model error, errors
+  in the variables such as a replay started from rounded measurements), ``s^2 (J^T J)^-1`` is
+  too small. Given each residual's block (e.g. a replayed segment, blocks taken as
+  independent of each other, their residuals correlated in any way), the covariance is the
+  delete-one-block jackknife (e.g. Shao & Tu (1995), *The Jackknife and Bootstrap*, Sec. 2.1
+  and 7.2), each deletion linearised as one Gauss-Newton step from the solution:
+  ``d_g = (A - A_g)^-1 J_g^T r_g`` (``A = J^T J``, ``A_g`` block ``g``'s part; exact for a
+  linear model), ``cov = (G - 1) / G sum_g (d_g - mean d)(d_g - mean d)^T``, intervals with
+  the Student t quantile at ``G - 1`` degrees of freedom. A parameter that the other blocks
+  cannot determine without one of them (``A - A_g`` singular on it, ``rcond``) gets no
+  interval (``std`` inf). ``rel_j`` and the rule above stay Gauss-Newton (they detect zero and
+  parallel columns); ``robust_relative_std`` is the jackknife ``std / scale``.
 """
 
 from __future__ import annotations
@@ -56,7 +68,10 @@ class Fit(NamedTuple):
     ``sqrt(|r|^2 / m)`` at the solution (in the residual's weighted units); ``s2`` the residual
     variance ``|r|^2 / (m - p)``; ``n_residuals`` m; ``evaluations`` residual evaluations by the
     solver; ``converged`` whether SciPy met a tolerance (status > 0) within
-    ``max_evaluations``; ``message`` SciPy's; ``level`` the intervals' confidence level.
+    ``max_evaluations``; ``message`` SciPy's; ``level`` the intervals' confidence level;
+    ``covariance_kind`` ``"gauss-newton"`` or ``"block-jackknife"`` (``blocks`` given: module
+    doc), ``n_blocks`` G (0 without blocks); ``robust_relative_std`` (p,) ``std / scale``
+    (``inf`` where unidentifiable or not determined without one block).
     """
 
     names: tuple
@@ -76,6 +91,9 @@ class Fit(NamedTuple):
     converged: bool
     message: str
     level: float
+    covariance_kind: str
+    n_blocks: int
+    robust_relative_std: np.ndarray
 
 
 def _bounds(name, value, p, default):
@@ -102,6 +120,7 @@ def least_squares(
     max_relative_std: float = MAX_RELATIVE_STD,
     rcond: float = RCOND,
     callback: Callable | None = None,
+    blocks=None,
 ) -> Fit:
     """Minimise ``|residual(theta)|^2`` from ``theta0`` within ``[lower, upper]``; see the module.
 
@@ -119,6 +138,8 @@ def least_squares(
     evaluations (``converged`` is False when it is reached). ``level``: the intervals'
     confidence level in (0, 1). ``callback(evaluations, cost)``, if given, is called after each
     residual evaluation with the count so far and ``0.5 |r|^2`` (for progress).
+    ``blocks``: optionally (m,) int, each residual's block (residuals of different blocks
+    independent); given, the covariance is the delete-one-block jackknife (module doc).
     Raises ``ValueError`` naming the argument when shapes, bounds or levels are wrong, or when
     the residual is not finite at ``theta0``.
     """
@@ -164,6 +185,13 @@ def least_squares(
     m = r0.size
     if m <= p:
         raise ValueError(f"residual: needs more residuals than parameters, got m = {m}, p = {p}")
+    if blocks is not None:
+        blocks = np.asarray(blocks)
+        if blocks.shape != (m,) or not np.issubdtype(blocks.dtype, np.integer):
+            raise ValueError(f"blocks: must be ({m},) integers (one per residual), got "
+                             f"{blocks.dtype} {blocks.shape}")
+        if np.unique(blocks).size < 2:
+            raise ValueError("blocks: needs at least 2 distinct blocks")
     if not np.all(np.isfinite(r0)):
         raise ValueError("residual: not finite at theta0")
     sol = scipy.optimize.least_squares(
@@ -174,7 +202,7 @@ def least_squares(
     r = np.asarray(sol.fun, dtype=float)
     J = jac(theta)
     return _uncertainty(
-        names, theta, r, J, scale, level, max_relative_std, rcond,
+        names, theta, r, J, scale, level, max_relative_std, rcond, blocks,
         evaluations=count[0], converged=bool(sol.status > 0), message=str(sol.message),
     )
 
@@ -198,12 +226,35 @@ def marginal(fit: Fit, names) -> Fit:
         covariance=fit.covariance[sub], correlation=fit.correlation[sub],
         identifiable=fit.identifiable[idx],
         unidentifiable=tuple(n for n in names if n in fit.unidentifiable),
-        relative_std=fit.relative_std[idx])
+        relative_std=fit.relative_std[idx], robust_relative_std=fit.robust_relative_std[idx])
 
 
-def _uncertainty(names, theta, r, J, scale, level, max_relative_std, rcond, *, evaluations,
-                 converged, message) -> Fit:
-    """The Gauss-Newton covariance, the identifiability rule and the intervals (module)."""
+def block_jackknife(J, r, blocks, rcond: float = RCOND) -> np.ndarray:
+    """(p, p) the delete-one-block jackknife covariance of the least-squares solution with
+    Jacobian ``J`` (m, p) and residual ``r`` (m,) (module doc); its rows and columns inf for
+    parameters the other blocks cannot determine without one of them."""
+    A = J.T @ J
+    floor = rcond * max(np.linalg.svd(J, compute_uv=False)[0], np.finfo(float).tiny)
+    deltas, lost = [], np.zeros(J.shape[1], bool)
+    for g in np.unique(blocks):
+        rows = blocks == g
+        _, sigma, vt = np.linalg.svd(J[~rows], full_matrices=False)
+        good = sigma > floor
+        lost |= np.any(np.abs(vt[~good]) > np.sqrt(rcond), axis=0)
+        deltas.append(np.linalg.lstsq(A - J[rows].T @ J[rows], J[rows].T @ r[rows],
+                                      rcond=None)[0])
+    deltas = np.array(deltas)
+    centred = deltas - deltas.mean(axis=0)
+    cov = (len(deltas) - 1) / len(deltas) * centred.T @ centred
+    cov[lost, :] = np.inf
+    cov[:, lost] = np.inf
+    return cov
+
+
+def _uncertainty(names, theta, r, J, scale, level, max_relative_std, rcond, blocks=None, *,
+                 evaluations, converged, message) -> Fit:
+    """The Gauss-Newton (or, with ``blocks``, the jackknife) covariance, the identifiability
+    rule and the intervals (module)."""
     m, p = J.shape
     s2 = float(r @ r) / (m - p)
     Js = J * scale[None, :]
@@ -215,14 +266,16 @@ def _uncertainty(names, theta, r, J, scale, level, max_relative_std, rcond, *, e
     if ok.any():
         idx = np.flatnonzero(ok)
         _, sig_i, vt_i = np.linalg.svd(Js[:, idx], full_matrices=False)
-        cov_s = (vt_i.T / sig_i**2) @ vt_i * s2  # s^2 (J_s^T J_s)^-1 on the identifiable set
+        inverse = (vt_i.T / sig_i**2) @ vt_i  # (J_s^T J_s)^-1 on the identifiable set
+        cov_s = inverse * s2 if blocks is None else block_jackknife(Js[:, idx], r, blocks, rcond)
         cov[np.ix_(idx, idx)] = cov_s * np.outer(scale[idx], scale[idx])
     std = np.where(ok, np.sqrt(np.where(ok, np.diag(cov), 1.0)), np.inf)
     with np.errstate(invalid="ignore"):
         corr = cov / np.outer(std, std)
     corr[~ok, :] = np.nan
     corr[:, ~ok] = np.nan
-    t = float(scipy.stats.t.ppf(0.5 * (1.0 + level), m - p))
+    dof = m - p if blocks is None else np.unique(blocks).size - 1
+    t = float(scipy.stats.t.ppf(0.5 * (1.0 + level), dof))
     half = np.where(ok, t * np.where(ok, std, 0.0), np.inf)
     interval = np.stack([theta - half, theta + half], axis=1)
     return Fit(
@@ -232,4 +285,7 @@ def _uncertainty(names, theta, r, J, scale, level, max_relative_std, rcond, *, e
         relative_std=rel, singular_values=sigma, residual_rms=float(np.sqrt(r @ r / m)),
         s2=s2, n_residuals=int(m), evaluations=int(evaluations), converged=converged,
         message=message, level=float(level),
+        covariance_kind="gauss-newton" if blocks is None else "block-jackknife",
+        n_blocks=0 if blocks is None else int(np.unique(blocks).size),
+        robust_relative_std=std / scale,
     )
