@@ -167,8 +167,8 @@ def test_jackknife_equals_refits_without_each_block(rng):
 def test_jackknife_intervals_cover_under_correlated_noise_where_gauss_newton_does_not(rng):
     """AR(1) noise (rho 0.7) within 30 blocks of 10 samples, smooth regressors: 200 draws x 3
     parameters (600 trials, binomial std 1.2 % at 90 %). The Gauss-Newton 90 % intervals
-    cover about 57 % (correlated samples count less than once each); the jackknife's about
-    88 % (a numpy prototype of 400 draws: 57.3 % and 88.5 %)."""
+    cover 59.7 % (correlated samples count less than once each), the jackknife's 91.2 %
+    (this test, printed)."""
     block, X = _blocks()
     t = np.arange(block.size)
     lag = np.abs(t[:, None] - t[None, :])
@@ -181,6 +181,8 @@ def test_jackknife_intervals_cover_under_correlated_noise_where_gauss_newton_doe
             fit = least_squares(_affine_residual, np.zeros(3), names="abc", args=(Xj, y),
                                 level=0.9, max_relative_std=np.inf, **kw)
             hits.append((fit.interval[:, 0] <= 0.0) & (0.0 <= fit.interval[:, 1]))
+    print(f"90 % intervals cover: Gauss-Newton {np.mean(gn):.3f}, jackknife "
+          f"{np.mean(jackknife):.3f}")
     assert np.mean(gn) < 0.66 and 0.84 < np.mean(jackknife) < 0.96, (np.mean(gn),
                                                                       np.mean(jackknife))
 
