@@ -116,6 +116,15 @@ def cmd_identify_bench(args) -> int:
     print(f"  the fitted model's Coulomb friction width: "
           f"{', '.join(f'{w:g}' for w in result.params.friction_velocity.tolist())} rad/s "
           f"(at least {bench.FIT_WIDTH}: see identify.json, friction_velocity)")
+    undetermined = [name for name, entry in bench.fitted_values(result).items()
+                    if not entry["determined"]]
+    if undetermined:
+        print(f"  not determined (relative std > {bench.MAX_RELATIVE_STD}; fitted, do not trust "
+              f"the number): {', '.join(undetermined)}")
+    if bench.model_error(result):
+        print(f"  model error: the fitted residual RMS {fit.residual_rms:.3g} exceeds "
+              f"{bench.MODEL_ERROR_RMS} noise std; the 95 % intervals cover the scatter between "
+              f"segments, not the model's bias")
     if predicted is not None:
         ratio = predicted / held_out.ise
         print("  held-out ISE predicted / measured per joint: "

@@ -47,7 +47,8 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
         fitted[name] = {"value": entry["value"], "unit": UNITS[field],
                         "start": float(np.asarray(getattr(start, field))[joint]),
                         "std": _num(entry["std"]), "relative_std": _num(entry["relative_std"]),
-                        "interval_95": [_num(v) for v in entry["interval"]]}
+                        "interval_95": [_num(v) for v in entry["interval"]],
+                        "determined": entry["determined"]}
     held = {}
     for name in result.held:
         field, joint = name.split("[")[0], int(name.split("[")[1][:-1]) - 1
@@ -76,6 +77,18 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
                        f"it): held at the start file's value, no interval",
         "residual_rms": {"start": result.start_rms, "fitted": fit.residual_rms,
                          "unit": "noise std"},
+        "covariance": {"kind": fit.covariance_kind, "segments": fit.n_blocks,
+                       "degrees_of_freedom": fit.n_blocks - 1,
+                       "what": "delete-one-segment jackknife, each deletion a Gauss-Newton step "
+                               "from the solution (studies.identification.fit); a number is "
+                               f"'determined' when its relative std is at most "
+                               f"{bench.MAX_RELATIVE_STD}"},
+        "model_error": {
+            "flagged": bench.model_error(result), "threshold_rms": bench.MODEL_ERROR_RMS,
+            "meaning": "the fitted residual RMS exceeds the threshold (noise std): the model "
+                       "does not explain the log to its noise, and the intervals cover the "
+                       "scatter between segments, not the model's bias (module doc of "
+                       "studies.identification.bench)"},
         "segment_cycles": result.segment_cycles,
         "residual_rms_by_channel": {
             f"{model}, {replay}": _rms(out, log, result.channels)

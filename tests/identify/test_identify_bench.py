@@ -135,6 +135,34 @@ def test_fit_recovers_friction_and_compliance_from_a_short_steps_log():
     assert max(abs(e) for e in errors.values()) < 0.10, errors
 
 
+@pytest.mark.slow
+def test_a_log_the_fitting_model_explains_gives_the_rotor_inertia_and_honest_intervals(logs):
+    """What the rotors' inertia needs (module doc): the steps log's commands and timing, its
+    measurements replaced by ``TRUE`` at the fit's friction width replayed from the log's
+    start and rounded to the registers (the model and the data share their friction). Every
+    default field fitted from the seed: the rotor inertias within 30 % of the truth (its ~1 ms
+    time constant seen as the slewing joints' lag), the other numbers within 6 %, the
+    residual within ``MODEL_ERROR_RMS`` (no model error), and the jackknife's 95 % intervals
+    cover at least 16 of the 19 truths (the emulator's own log: 13)."""
+    log = ib.read_log(logs["train"])
+    out = ib.model_outputs(ib.fitting_model(TRUE, ib.FIT_WIDTH), log)
+    log = log._replace(position=np.asarray(bench_arm.quantise_position(out["position"])),
+                       velocity=np.asarray(bench_arm.quantise_speed(out["velocity"])))
+    result = ib.fit_bench(log, SEED, ib.DEFAULT_FIT, log_progress=False)
+    assert result.held == ("link_mass[1]",) and not ib.model_error(result)
+    values = ib.fitted_values(result)
+    errors = {name: entry["value"] / _value(TRUE, name) - 1.0 for name, entry in values.items()}
+    covered = sum(e["interval"][0] <= _value(TRUE, n) <= e["interval"][1]
+                  for n, e in values.items())
+    print(f"residual RMS {result.fit.residual_rms:.3f}; covered {covered} of {len(values)}; "
+          + ", ".join(f"{n} {e:+.3f} (rel std {values[n]['relative_std']:.2f})"
+                      for n, e in errors.items()))
+    rotor = {n: e for n, e in errors.items() if n.startswith("rotor_inertia")}
+    assert max(abs(e) for e in rotor.values()) < 0.30, rotor
+    assert max(abs(e) for n, e in errors.items() if n not in rotor) < 0.06, errors
+    assert covered >= 16, covered
+
+
 # -- the log reader --------------------------------------------------------------------------
 
 @pytest.fixture
@@ -255,10 +283,13 @@ def test_cli_round_trip_recovers_the_truth_and_predicts_the_held_out_ise(logs, t
     the static and viscous friction, compliance slope of every joint and the masses of links
     2-4 are within 10 % of the truth; link 1's mass (on joint 1's vertical axis: it moves
     nothing) is held without an interval; the rotors' inertia is fitted as a nuisance and not
-    checked (it is not recovered: module doc of studies.identification.bench); the fitted
-    ``bench.toml`` loads and holds the reported numbers, each inside its interval; run in the
-    held-out PID loop on the Chapter 5 trajectory it predicts that run's ISE per joint within
-    15 %."""
+    checked (it is not recovered: module doc of studies.identification.bench), rotor 2's
+    reported not determined; the fitted ``bench.toml`` loads and holds the reported numbers,
+    each inside its interval; the fit is flagged as model error (its residual RMS, ~2.4 noise
+    std, is the emulator's friction chatter no smooth model reproduces) and the jackknife's
+    95 % intervals cover at least 12 of the 19 truths (13 measured; Gauss-Newton's: 10); run
+    in the held-out PID loop on the Chapter 5 trajectory it predicts that run's ISE per joint
+    within 15 %."""
     out = tmp_path / "out"
     assert identify(["--log", str(logs["train"]), "--held-out", str(logs["held_out"]),
                      "--out", str(out)]) == 0
@@ -267,14 +298,19 @@ def test_cli_round_trip_recovers_the_truth_and_predicts_the_held_out_ise(logs, t
     assert set(doc["fitted"]) == {f"{f}[{j}]" for f in ib.DEFAULT_FIT
                                   for j in (1, 2, 3, 4)} - {"link_mass[1]"}
     assert doc["residual_rms"]["fitted"] < doc["residual_rms"]["start"] / 5
+    assert doc["model_error"]["flagged"] and doc["covariance"]["segments"] == 12
     fitted = bench_io.load_bench(out / "bench.toml")
-    errors = {}
+    errors, covered = {}, 0
     for name, entry in doc["fitted"].items():
         assert _value(fitted, name) == entry["value"]
         low, high = entry["interval_95"]
         assert low < entry["value"] < high
+        covered += low <= _value(TRUE, name) <= high
         if not name.startswith("rotor_inertia"):
             errors[name] = entry["value"] / _value(TRUE, name) - 1.0
+    undetermined = {name for name, entry in doc["fitted"].items() if not entry["determined"]}
+    assert "rotor_inertia[2]" in undetermined, undetermined
+    assert covered >= 12, covered
     assert len(errors) == 15 and max(abs(e) for e in errors.values()) < 0.10, errors
     for name, entry in doc["held"].items():
         assert _value(fitted, name) == entry["held_at"]

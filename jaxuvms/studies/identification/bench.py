@@ -58,25 +58,48 @@ Parameters: each named ``BenchParams`` field (``FITTABLE``, per joint: 4 numbers
 unknowns the log cannot determine (``fit.least_squares``'s rule: relative standard deviation
 above ``MAX_RELATIVE_STD``; e.g. link 1's mass, on the vertical axis of joint 1, moves
 nothing) are held at their start values and the rest fitted again from the solution so far,
-until none is flagged; they are reported as held, without an interval (the rotors' inertia is
-not flagged, yet not recovered either: below).
+until none is flagged; they are reported as held, without an interval.
+
+Uncertainty. The residuals are not white: each segment starts from rounded measurements (an
+error in the variables that every later cycle of the segment carries) and the fitted model's
+friction is a surrogate. So the covariance is the delete-one-segment jackknife
+(``fit.least_squares`` with ``blocks`` = ``segment_blocks``: segments are independent replays),
+intervals with t at (segments - 1) degrees of freedom; a fitted number whose jackknife
+relative std exceeds ``MAX_RELATIVE_STD`` is reported *not determined* (fitted, kept in the
+file, not to be trusted). A fitted residual RMS above ``MODEL_ERROR_RMS`` noise std
+(``model_error``) says the model does not explain the log to its noise: then the errors are
+biases the intervals, which measure the scatter between segments, do not cover.
 
 What a steps log determines (measured: ``jaxuvms identify bench --log STEPS --held-out PID``
 on 6 s of ``jaxuvms hardware --emulate --bench TRUTH --mode open --excitation steps``, TRUTH
 the non-default bench of tests/identify/test_identify_bench.py, PID 3 s of ``--mode pid`` on
-the Chapter 5 trajectory, fitted from the seed): the static friction (within 1 % of the
-truth), the compliance slope (1.5 %) and the viscous friction (6.3 %) of every joint, and the
-masses of links 2-4 (9.1 %), through the gravity torque at the poses the steps visit; the
-fitted model ran the held-out PID loop to within 8 % of its measured ISE per joint. Never link
-1's mass (its centre of mass on joint 1's vertical axis: no torque, a zero column, held). The
-rotors' reflected inertia is a nuisance parameter: the back-EMF damping (0.24 N m s/rad) makes
-the joints' mechanical time constant ``J / B`` about 1 ms, one tick, against a 62.5 ms cycle,
-so the log sees it only in the ticks after a write; fitted, it came out 2-57 % off the truth
-(it absorbs the friction-width surrogate's error too), yet it must be fitted: held at the
-seed's 0 (``--fit static_friction viscous_friction compliance_slope link_mass``, same logs),
-the others came out up to 27 % (viscous) and 34 % (link 2's mass) off and the held-out ISE
-within 10 %. The 95 % intervals reflect the rounding noise only, not the surrogate's bias or
-the segments' rounded start states: several miss the truth by a few of their half-widths.
+the Chapter 5 trajectory, fitted from the seed; tests/identify/test_identify_bench.py's round
+trip): the static friction (within 1 % of the truth), the compliance slope
+(1.5 %) and the viscous friction (6.4 %) of every joint, and the masses of links 2-4 (9.0 %),
+through the gravity torque at the poses the steps visit; the fitted model ran the held-out
+PID loop to within 8 % of its measured ISE per joint. Never link 1's mass (its centre of mass
+on joint 1's vertical axis: no torque, a zero column, held). Residual RMS 2.44 noise std:
+model error. The jackknife's 95 % intervals covered 13 of the 19 truths; the misses are
+biases (e.g. the compliance slope of joint 4, +1.5 % at a 0.3 % std).
+
+The rotors' reflected inertia, and where the bias comes from. The back-EMF damping
+(0.24 N m s/rad) makes a joint's mechanical time constant ``J / B`` about 1 ms against a
+62.5 ms cycle, yet the inertia is seen: a joint slewing at speed ``v`` lags a massless one by
+``(J / B) v`` (the truth's 2e-4 kg m^2: 0.8 ms, one count at the 6.2 rad/s no-load speed).
+On a log the fitted model itself generated (the steps log's commands replayed through TRUTH at
+``FIT_WIDTH`` from its start, rounded to the registers; the same fit:
+``test_a_log_the_fitting_model_explains_...``) the four rotor inertias came back -3..+25 %
+(rotor 2's jackknife relative std 0.42: not determined), the other numbers within 4.5 %,
+residual RMS 1.31, and the jackknife intervals covered 17 of 19. On the emulator's log they
+came out +1..+56 %, the others up to 9 % off: the emulator's own Coulomb step at 0.01 rad/s
+chatters on held joints (above), a motion no smooth model reproduces, and the rotor inertia,
+which sets that chatter's amplitude ``h f_s / J`` (``h`` the 1 ms step), is the number it pulls
+most. So the inertia is identifiable when the model and the data share their friction, not from
+the emulator's chattering log through the width surrogate; the fix is a step whose Coulomb
+friction cannot chatter (implicit in the new speed) in ``bench_arm``, shared by the
+emulator and the fit. Held at the seed's 0 (``--fit static_friction viscous_friction
+compliance_slope link_mass``, same logs) the others came out up to 27 % (viscous) and 34 %
+(link 2's mass) off: it must be fitted, as a nuisance.
 
 Held-out check (``predict_ise``): the fitted model runs the held-out log's loop
 (``hardware.loop.run_loop``: the same compensator, rate, duration and start) on the emulated
@@ -118,13 +141,14 @@ FITTABLE = ("static_friction", "viscous_friction", "friction_velocity", "complia
             "compliance_margin", "punch", "rotor_inertia", "link_mass", "speed_loop_gain")
 ZERO_START = {"static_friction": 0.01, "viscous_friction": 1e-3, "compliance_margin": 0.5,
               "punch": 1.0, "rotor_inertia": 1e-4, "speed_loop_gain": 1.0}
-# Fitted by default (module doc: rotor_inertia as a nuisance, not recovered).
+# Fitted by default (module doc: rotor_inertia as a nuisance, biased by the surrogate).
 DEFAULT_FIT = ("static_friction", "viscous_friction", "compliance_slope", "rotor_inertia",
                "link_mass")
 SEGMENT_CYCLES = 8  # cycles per replayed segment (multiple shooting), by default
 SURROGATE_WIDTHS = (0.05,)  # rad/s, the Coulomb tanh widths of the fit's first stages
 FIT_WIDTH = 0.02  # rad/s, the fitted model's Coulomb tanh width at least (module doc)
-MAX_RELATIVE_STD = 0.25  # a fitted parameter whose relative std exceeds this is held
+MAX_RELATIVE_STD = 0.25  # relative std above which a number is held (GN) or not determined
+MODEL_ERROR_RMS = 1.5  # noise units: a fitted residual RMS above it is model error (module doc)
 _UPPER = {"compliance_margin": 255.0, "compliance_slope": 254.0, "punch": 1023.0}
 
 
@@ -325,6 +349,14 @@ def make_replay(log: BenchLog, channels=("position", "velocity"), segment_cycles
                   cycle=jnp.asarray(cycle, jnp.int32), measured=f(measured), weight=f(weight))
 
 
+def segment_blocks(replay: Replay) -> np.ndarray:
+    """(m,) int: the segment of each entry of ``residual_function``'s residual (its order
+    (channels, S, L, 4)), the blocks of the jackknife covariance (module doc)."""
+    channels, segments, length, joints = replay.measured.shape
+    return np.broadcast_to(np.arange(segments)[None, :, None, None],
+                           (channels, segments, length, joints)).ravel()
+
+
 def simulate(params: BenchParams, replay: Replay):
     """The replay (module doc): ``(q, dq, load)`` each (S, T + 1, 4), every segment at its
     start and after each of its ticks (the load of the start is 0; load = the servo's duty)."""
@@ -475,7 +507,8 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
                                     names=[u.name for u in items], args=(model, replay),
                                     lower=lo, upper=hi, scale=np.ones(len(items)),
                                     max_evaluations=max_evaluations,
-                                    max_relative_std=max_relative_std, callback=seen)
+                                    max_relative_std=max_relative_std, callback=seen,
+                                    blocks=segment_blocks(replay))
             theta = fit.theta
         if not fit.unidentifiable:
             break
@@ -526,7 +559,8 @@ def model_outputs(params: BenchParams, log: BenchLog, segment_cycles=None) -> di
 
 def fitted_values(bench_fit: BenchFit) -> dict:
     """Name -> value, standard deviation, relative standard deviation and 95 % interval (SI;
-    from the log-scale fit: ``x exp(+-half)``, ``std = x std(theta)``) of each identified
+    from the log-scale fit's jackknife covariance: ``x exp(+-half)``, ``std = x std(theta)``)
+    and ``determined`` (relative std at most ``MAX_RELATIVE_STD``) of each identified
     unknown."""
     fit = bench_fit.fit
     out = {}
@@ -536,8 +570,16 @@ def fitted_values(bench_fit: BenchFit) -> dict:
         with np.errstate(over="ignore"):  # an interval too wide for a float is infinite
             ends = value * np.exp(np.array([lo - theta, hi - theta]))
         out[name] = {"value": value, "std": value * float(std), "relative_std": float(std),
-                     "interval": [float(ends[0]), float(ends[1])]}
+                     "interval": [float(ends[0]), float(ends[1])],
+                     "determined": bool(std <= MAX_RELATIVE_STD)}
     return out
+
+
+def model_error(bench_fit: BenchFit) -> bool:
+    """Whether the fitted model leaves more than noise in the log: residual RMS above
+    ``MODEL_ERROR_RMS`` noise std (then the intervals cover the segments' scatter, not the
+    model's bias; module doc)."""
+    return bench_fit.fit.residual_rms > MODEL_ERROR_RMS
 
 
 # --- the held-out check -------------------------------------------------------------------------
