@@ -40,12 +40,16 @@ has a zero twist and the inertial vertical ``(0, 0, 1)``, a cylinder along a coo
 drops that component of its cross-flow; spatial transforms act as a rotation and a cross
 product, never a 6x6 product; the composite inertias move to the parent as a rotation and a
 translation of their 3x3 blocks (``scalar.inertia_to_vehicle``); M's entries go straight into
-the Cholesky factorisation (``spatial.cholesky_solve_entries``); each stage (placements,
+the Cholesky factorisation (``spatial.cholesky_factor_entries``); each stage (placements,
 kinematics, twists, body wrenches, composite inertias, M) is stored once (``_cut``) so that
 XLA:CPU does not recompute it inside every consumer. Every number stays a traced leaf of
 ``ModelParams``. ``mass_matrix_and_bias`` runs the CRBA and the RNEA on one forward kinematics
 (``forward_dynamics``, ``step`` and the bench arm's servo substep use it). XLA's FLOP count and
 the time per member-step against the fast path: ``benchmarks/README.md``, "Generic dynamics".
+Derivatives of the forward dynamics: the analytical rule ``d xi_dot = M^-1 (d tau - dID)``
+(``_xi_dot_jvp``, as the fast path's ``recursive``), ``dID`` forward mode through this module's
+RNEA; everything else is differentiated as written (``tests/dynamics/test_chain_derivatives.py``
+pins the rule to autodiff of ``M^-1 (tau - h)``).
 
 End-effector (the tool point ``ModelParams.tool_position``, fixed in the last body): its
 inertial position, the Jacobian ``J`` (3, n_dof) with ``x_e_dot = J xi`` (4.4) and
@@ -62,6 +66,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from jaxuvms.dynamics import checks
 from jaxuvms.dynamics import scalar as sc
@@ -76,7 +81,13 @@ from jaxuvms.dynamics.integrator import (
 )
 from jaxuvms.dynamics.kinematics import body_to_inertial_rotation, coordinate_rates
 from jaxuvms.dynamics.model import Model, Structure
-from jaxuvms.dynamics.spatial import cholesky_solve_entries, safe_norm, skew
+from jaxuvms.dynamics.recursive import jvp_of_perturbed
+from jaxuvms.dynamics.spatial import (
+    cholesky_factor_entries,
+    cholesky_solve_factored,
+    safe_norm,
+    skew,
+)
 
 def _check(model, **vectors):
     if not isinstance(model, Model) or not isinstance(model.structure, Structure):
@@ -648,15 +659,58 @@ def end_effector_jacobian_dot_xi(model: Model, zeta, xi):
     return jdot @ xi
 
 
-def _xi_dot(model: Model, zeta, xi, tau, f_ee=None):
-    """``xi_dot`` of (2.38) as a list of scalars from lists ``zeta``, ``xi``, ``tau`` (n_dof
-    >= 1): CRBA, RNEA, Cholesky of M on its scalars."""
+def _tool_force(model: Model, zeta, f_ee):
+    """``J^T f_ee`` (array (n_dof,)) of the inertial tool force, (2.38), from a list ``zeta``."""
+    return _tool_jacobian(model, jnp.stack(zeta))[1].T @ f_ee
+
+
+def _xi_dot_and_factor(model: Model, zeta, xi, tau, f_ee):
+    """``xi_dot`` of (2.38) (list of scalars) from lists ``zeta``, ``xi``, ``tau`` (n_dof >= 1)
+    by CRBA, RNEA and the Cholesky factorisation of M on its scalars, and that factor."""
     low, bias = _mass_and_bias(model, zeta, xi)
-    if f_ee is not None:  # J^T f_ee, (2.38)
-        j_f = _tool_jacobian(model, jnp.stack(zeta))[1].T @ f_ee
+    if f_ee is not None:
+        j_f = _tool_force(model, zeta, f_ee)
         tau = [t + j_f[k] for k, t in enumerate(tau)]
-    return cholesky_solve_entries(lambda r, c: low[r][c],
-                                  [t - b for t, b in zip(tau, bias)])
+    factor = cholesky_factor_entries(lambda r, c: low[r][c], len(tau))
+    return cholesky_solve_factored(factor, [t - b for t, b in zip(tau, bias)]), factor
+
+
+@jax.custom_jvp
+def _xi_dot(model: Model, zeta, xi, tau, f_ee):
+    """``xi_dot`` of (2.38) (list of scalars), ``f_ee`` (3,) or ``None``; derivatives by the
+    analytical rule of forward dynamics (``_xi_dot_jvp``)."""
+    return _xi_dot_and_factor(model, zeta, xi, tau, f_ee)[0]
+
+
+def _inverse(model: Model, zeta, xi, acc, f_ee):
+    """``ID = M acc + h - J^T f_ee`` (list of scalars) by the RNEA, from lists (2.38)."""
+    kinematics, one = _shared(model, zeta)
+    tau = _rnea(model, kinematics, one, xi, acc)
+    if f_ee is not None:
+        j_f = _tool_force(model, zeta, f_ee)
+        tau = [t - j_f[k] for k, t in enumerate(tau)]
+    return tau
+
+
+def _xi_dot_jvp(primals, tangents):
+    """The rule of ``recursive``'s fast path (Carpentier and Mansard, RSS 2018): from
+    ``ID(zeta, xi, xi_dot) = tau``, ``d xi_dot = M^-1 (d tau - dID)`` with ``dID`` the
+    derivative of ``ID`` at fixed ``acc = xi_dot``, here forward mode through this module's
+    RNEA (``_inverse``), solved with the Cholesky factor of the primal solve: reverse mode then
+    runs through one RNEA instead of the CRBA, the RNEA and the factorisation. Tangents that
+    are symbolic zeros (the plant's parameters while gains are tuned) cost nothing."""
+    model, zeta, xi, tau, f_ee = primals
+    acc, factor = _xi_dot_and_factor(model, zeta, xi, tau, f_ee)
+    d_id = jvp_of_perturbed(lambda m, z, x, f: _inverse(m, z, x, acc, f),
+                            (model, zeta, xi, f_ee), tangents[:3] + tangents[4:])
+    rhs = [jnp.zeros_like(a) if isinstance(t, SymbolicZero) else t
+           for a, t in zip(acc, tangents[3])]
+    if d_id is not None:
+        rhs = [r - d for r, d in zip(rhs, d_id)]
+    return acc, cholesky_solve_factored(factor, rhs)
+
+
+_xi_dot.defjvp(_xi_dot_jvp, symbolic_zeros=True)
 
 
 def _forward(model: Model, zeta, xi, tau, f_ee=None):

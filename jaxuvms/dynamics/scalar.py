@@ -38,8 +38,11 @@ def materialize(x, one, stage):
 
 
 def runtime_one(zeta):
-    """1, computed from the state so that XLA cannot fold it (``materialize``)."""
-    return 1.0 + 0.0 * zeta[0]
+    """1, computed from the state so that XLA cannot fold it (``materialize``), and a constant
+    to autodiff (``stop_gradient``, which lowers to nothing): its derivative, 0, would
+    otherwise make reverse mode keep every stored scalar ``a`` and sum ``-a / one^2`` over
+    all of them, for a result multiplied by 0 (benchmarks/compile_time.py)."""
+    return 1.0 + 0.0 * jax.lax.stop_gradient(zeta[0])
 
 
 # ---------------------------------------------------------------------------------------------
