@@ -77,12 +77,15 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
                        f"it): held at the start file's value, no interval",
         "residual_rms": {"start": result.start_rms, "fitted": fit.residual_rms,
                          "unit": "noise std"},
-        "covariance": {"kind": fit.covariance_kind, "segments": fit.n_blocks,
-                       "degrees_of_freedom": fit.n_blocks - 1,
-                       "what": "delete-one-segment jackknife, each deletion a Gauss-Newton step "
-                               "from the solution (studies.identification.fit); a number is "
-                               f"'determined' when its relative std is at most "
-                               f"{bench.MAX_RELATIVE_STD}"},
+        "covariance": {"kind": fit.covariance_kind,
+                       "segments": int(result.replay.q0.shape[0]),
+                       "degrees_of_freedom": (fit.n_blocks - 1 if fit.n_blocks
+                                              else fit.n_residuals - len(fit.names)),
+                       "what": ("delete-one-segment jackknife, each deletion a Gauss-Newton "
+                                "step from the solution" if fit.n_blocks else
+                                "Gauss-Newton s^2 (J^T J)^-1 (one segment: no jackknife)")
+                               + " (studies.identification.fit); a number is 'determined' "
+                                 f"when its relative std is at most {bench.MAX_RELATIVE_STD}"},
         "model_error": {
             "flagged": bench.model_error(result), "threshold_rms": bench.MODEL_ERROR_RMS,
             "meaning": "the fitted residual RMS exceeds the threshold (noise std): the model "

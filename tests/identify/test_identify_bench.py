@@ -119,10 +119,9 @@ def test_fit_recovers_friction_and_compliance_from_a_short_steps_log():
     """Recovery at a small size: 1.5 s of steps replayed through a known model (``TRUE`` at
     the fit's friction width), rounded to the registers; static friction and compliance slope
     fitted from the seed's (23 % and 50 % off, the rest known) come back within 10 % and the
-    fit ends near the rounding noise (RMS < 2 noise std). (Not their 95 % intervals: the
-    segments start from rounded measurements, an error in the variables the Gauss-Newton
-    covariance leaves out; one run had compliance_slope[3] 0.7 % off against a 0.5 %
-    half-width.) Slow: the replay's Jacobian compiles for minutes on two loaded cores."""
+    fit ends near the rounding noise (RMS < 2 noise std). (Not their intervals: 3 segments
+    give the jackknife 2 degrees of freedom.) Slow: the replay's Jacobian compiles for
+    minutes on two loaded cores."""
     truth = ib.fitting_model(TRUE, ib.FIT_WIDTH)
     log = synthetic_log(truth)
     start = bench_arm.updated(truth, static_friction=SEED.static_friction,
@@ -189,6 +188,18 @@ def log_copy(tmp_path):
 def test_reader_takes_the_loop_format(log_copy):
     log = ib.read_log(log_copy)
     assert log.t.size == 12 and log.position.shape == (12, 4) and log.mode == "pid"
+
+
+def test_segment_blocks_follow_the_residual_order(log_copy):
+    """Each residual's block is the segment of the cycle it compares ((cycle - 1) // L: the
+    segments cut the log in order), in ``residual_function``'s (channels, S, L, 4) order."""
+    replay = ib.make_replay(ib.read_log(log_copy), ("position", "velocity"), 4)
+    cycle = np.broadcast_to(np.asarray(replay.cycle)[None, :, :, None],
+                            replay.measured.shape).ravel()
+    blocks = ib.segment_blocks(replay)
+    used = cycle >= 0
+    np.testing.assert_array_equal(blocks[used], (cycle[used] - 1) // 4)
+    assert np.unique(blocks).size == 3
 
 
 def _edit_csv(folder, edit):

@@ -64,7 +64,8 @@ Uncertainty. The residuals are not white: each segment starts from rounded measu
 error in the variables that every later cycle of the segment carries) and the fitted model's
 friction is a surrogate. So the covariance is the delete-one-segment jackknife
 (``fit.least_squares`` with ``blocks`` = ``segment_blocks``: segments are independent replays),
-intervals with t at (segments - 1) degrees of freedom; a fitted number whose jackknife
+intervals with t at (segments - 1) degrees of freedom (one segment, the whole log: the
+Gauss-Newton covariance, ``s`` from the residuals); a fitted number whose jackknife
 relative std exceeds ``MAX_RELATIVE_STD`` is reported *not determined* (fitted, kept in the
 file, not to be trusted). A fitted residual RMS above ``MODEL_ERROR_RMS`` noise std
 (``model_error``) says the model does not explain the log to its noise: then the errors are
@@ -487,6 +488,8 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
     replay = make_replay(log, channels, segment_cycles, start.link_mass.dtype)
     items = unknowns(start, fields)
     models = [fitting_model(start, width) for width in SURROGATE_WIDTHS + (FIT_WIDTH,)]
+    # The jackknife needs two segments at least; one (the whole log) has Gauss-Newton's.
+    blocks = segment_blocks(replay) if replay.q0.shape[0] > 1 else None
     held: list[str] = []
     start_cost: list[float] = []
     theta = np.zeros(len(items))  # the start file's values (ZERO_START for its zeros)
@@ -508,7 +511,7 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
                                     lower=lo, upper=hi, scale=np.ones(len(items)),
                                     max_evaluations=max_evaluations,
                                     max_relative_std=max_relative_std, callback=seen,
-                                    blocks=segment_blocks(replay))
+                                    blocks=blocks)
             theta = fit.theta
         if not fit.unidentifiable:
             break
