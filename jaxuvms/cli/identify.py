@@ -123,8 +123,8 @@ def cmd_identify_bench(args) -> int:
               f"the number): {', '.join(undetermined)}")
     if bench.model_error(result):
         print(f"  model error: the fitted residual RMS {fit.residual_rms:.3g} exceeds "
-              f"{bench.MODEL_ERROR_RMS} noise std; the 95 % intervals cover the scatter between "
-              f"segments, not the model's bias")
+              f"{bench.MODEL_ERROR_RMS} noise std; the 95 % intervals measure the data's "
+              f"scatter, not the model's bias")
     if predicted is not None:
         ratio = predicted / held_out.ise
         print("  held-out ISE predicted / measured per joint: "

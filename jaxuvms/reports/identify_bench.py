@@ -89,8 +89,8 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
         "model_error": {
             "flagged": bench.model_error(result), "threshold_rms": bench.MODEL_ERROR_RMS,
             "meaning": "the fitted residual RMS exceeds the threshold (noise std): the model "
-                       "does not explain the log to its noise, and the intervals cover the "
-                       "scatter between segments, not the model's bias (module doc of "
+                       "does not explain the log to its noise, and the intervals measure the "
+                       "data's scatter, not the model's bias (module doc of "
                        "studies.identification.bench)"},
         "segment_cycles": result.segment_cycles,
         "residual_rms_by_channel": {

@@ -69,7 +69,7 @@ Gauss-Newton covariance, ``s`` from the residuals); a fitted number whose jackkn
 relative std exceeds ``MAX_RELATIVE_STD`` is reported *not determined* (fitted, kept in the
 file, not to be trusted). A fitted residual RMS above ``MODEL_ERROR_RMS`` noise std
 (``model_error``) says the model does not explain the log to its noise: then the errors are
-biases the intervals, which measure the scatter between segments, do not cover.
+biases that the intervals, which measure the scatter between segments, do not cover.
 
 What a steps log determines (measured: ``jaxuvms identify bench --log STEPS --held-out PID``
 on 6 s of ``jaxuvms hardware --emulate --bench TRUTH --mode open --excitation steps``, TRUTH
@@ -580,7 +580,7 @@ def fitted_values(bench_fit: BenchFit) -> dict:
 
 def model_error(bench_fit: BenchFit) -> bool:
     """Whether the fitted model leaves more than noise in the log: residual RMS above
-    ``MODEL_ERROR_RMS`` noise std (then the intervals cover the segments' scatter, not the
+    ``MODEL_ERROR_RMS`` noise std (then the intervals measure the data's scatter, not the
     model's bias; module doc)."""
     return bench_fit.fit.residual_rms > MODEL_ERROR_RMS
 
