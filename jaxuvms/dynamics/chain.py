@@ -168,8 +168,24 @@ def _mm(a, b):
 
 
 def _entries(x):
-    """An array (3,), (3, 3) or (6, 6) as nested tuples of its scalars."""
+    """An array (3,), (3, 3) or (6, 6) as nested tuples of its scalars (nested tuples, as
+    ``entries`` leaves them, unchanged)."""
+    if isinstance(x, tuple):
+        return x
     return tuple(_entries(x[k]) for k in range(x.shape[0])) if x.ndim else x
+
+
+def entries(model: Model) -> Model:
+    """``model`` with every parameter as nested tuples of its scalars (``ModelParams`` of
+    tuples), which every function of this module reads as it reads the arrays. Split once per
+    step (``step``), not at every RK4 stage: with parameters batched over members (a sweep's
+    plants) each stage sliced every stacked field again and read a body's 6x6 added mass with
+    a 288-byte stride (the seed's RK4 step at B = 64 with batched parameters: 1.49x the fast
+    path's time without, 1.14x with; ``benchmarks/README.md``, "Generic dynamics")."""
+    if isinstance(model.params.mass, tuple):
+        return model
+    fields = {f: _entries(getattr(model.params, f)) for f in model.params.__dataclass_fields__}
+    return Model(model.structure, model.params.replace(**fields))
 
 
 def _array(x):
@@ -604,7 +620,7 @@ def tip_path(structure: Structure) -> tuple:
 
 def _tool_point(model: Model, poses):
     rot, pos = poses[-1]
-    return pos + rot @ model.params.tool_position
+    return pos + rot @ _array(model.params.tool_position)
 
 
 def _tool_jacobian(model: Model, zeta):
@@ -788,6 +804,7 @@ def _step(model: Model, state: State, tau, dt, method, f_ee=None):
     if not n:
         return state
     zeta, xi, tau = _split(state.zeta, state.xi, tau)
+    model = entries(model)  # split once, not at every stage
 
     def f(y_s):  # on the state's scalars: under vmap each is one contiguous array
         z, x = y_s[:n], y_s[n:]
