@@ -223,8 +223,8 @@ def end_effector_jacobian_dot_xi(nominal, zeta, xi):
 
 def mass_matrix_and_bias(nominal, zeta, xi):
     """``(M, H)`` of (4.1), ``H = C xi + D + G (+ H_c)``: the seed's one-pass
-    ``dynamics.mass_matrix_and_bias``, or ``chain.mass_matrix`` (CRBA) and
-    ``chain.bias_forces`` (RNEA) of a ``Model``."""
+    ``dynamics.mass_matrix_and_bias``, or ``chain.mass_matrix_and_bias`` of a ``Model`` (the
+    CRBA and the RNEA on one forward kinematics)."""
     if not is_model(nominal):
         return seed_mass_matrix_and_bias(nominal, zeta, xi)
-    return chain.mass_matrix(nominal, zeta), chain.bias_forces(nominal, zeta, xi)
+    return chain.mass_matrix_and_bias(nominal, zeta, xi)

@@ -40,6 +40,18 @@ def test_model_terms_equal_the_seeds_on_the_seed_model(rng):
         np.testing.assert_allclose(f(model, *args), f(seed, *args), rtol=0, atol=1e-14)
 
 
+def test_mass_matrix_and_bias_of_a_model_is_the_crba_and_the_rnea(rng):
+    """TS and FC's (M, H) of a Model, one forward kinematics, equal the two separate passes."""
+    from jaxuvms.dynamics import chain
+
+    model = load(FLOATING)
+    zeta, xi, _, _ = _random(rng, model.structure.n_dof)
+    mass, bias = mt.mass_matrix_and_bias(model, zeta, xi)
+    np.testing.assert_allclose(mass, chain.mass_matrix(model, zeta), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(bias, chain.bias_forces(model, zeta, xi), rtol=1e-13,
+                               atol=1e-12)
+
+
 def test_fixed_base_transform_is_identity(rng):
     model = load(FIXED)
     zeta, xi, y, _ = _random(rng, model.structure.n_dof)
