@@ -215,20 +215,19 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         return carry, (state.zeta, state.xi, ref.pos, tau,
                        None if output is None else y, f_ee)
 
-    def one_unsampled(carry, k):
-        return one(carry, k)[0], None
-
     if checkpoint:
         one = jax.checkpoint(one)
-        one_unsampled = jax.checkpoint(one_unsampled)
 
     def block(carry, k0):
-        carry, sample = one(carry, k0)
-        carry, _ = jax.lax.scan(one_unsampled, carry, k0 + 1 + jnp.arange(decimation - 1))
-        return carry, sample
+        # one program for every step of a sample, the first step's outputs kept: a sampled and
+        # an unsampled copy of the step doubled what XLA compiles (benchmarks/compile_time.py)
+        carry, outputs = jax.lax.scan(one, carry, k0 + jnp.arange(decimation))
+        return carry, jax.tree_util.tree_map(lambda x: x[0], outputs)
 
-    if checkpoint:
+    if checkpoint and decimation > 1:
         block = jax.checkpoint(block)
+    elif decimation == 1:
+        block = one
 
     if error is None:
         shape = jax.eval_shape(reference, 0, dt).pos.shape  # shape only, no ops traced
