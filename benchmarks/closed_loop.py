@@ -2,7 +2,7 @@
 """Closed-loop throughput and gradient cost of jaxuvms.control.closed_loop on this machine.
 
     python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--profile]
-                                     [--out FILE.json]
+                                     [--generic-only [--model NAME|FILE]] [--out FILE.json]
 
 In one process:
   1. Forward closed loop (hydrodynamic plant with current + controller with its mismatched
@@ -30,6 +30,12 @@ In one process:
   6. With --profile only: where the DL loop's time goes (``profile_stages``), kernel time per
      part (plant, nominal model, controller and rollout) and per stage of the fast path, from
      an XLA trace of one run at B = 1024 (20 steps).
+  7. With --generic-only only: the seed's closed loop (BS, NN, DL, float64) through the generic
+     dynamics (plant and nominal as ``Model``s of ``SEED_STRUCTURE``, ``dynamics.chain``)
+     against the same loop through the seed's fast path (``UVMSParams``: ``dynamics.step``,
+     ``dynamics.nominal``), the same numbers, batches 1, 64 and 1024, timed interleaved
+     (--rounds), and both compile times; with --model, that model's DL loop too
+     (``DL.params_for(model)``, ``hold_and_sway(model)``, its plants perturbed as item 1's).
 Results go to --out (default benchmarks/results/closed_loop.json), with the command as run and
 the machine (``harness.machine``: CPU model, SIMD flags, cores, load), rewritten after every
 measurement, so an interrupted run keeps what it measured.
@@ -67,7 +73,9 @@ from jaxuvms.control import (  # noqa: E402
     nominal_model,
     scenario_plant,
 )
+from jaxuvms.control.references import hold_and_sway  # noqa: E402
 from jaxuvms.dynamics import State, rigid_body_only, seed_uvms, step  # noqa: E402
+from jaxuvms.dynamics.model import SEED_STRUCTURE, Model, seed_model_params  # noqa: E402
 from jaxuvms.dynamics.nominal import nominal_torque  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -83,12 +91,98 @@ def _plants(batch, dtype, seed=0):
                                                  added_mass=base.added_mass * a))(*scale)
 
 
-def _forward_fn(controller, n_steps):
+def _forward_fn(controller, n_steps, reference=joint_task):
     def run(params, nominal, plants, state0):
         res = jax.vmap(lambda p: closed_loop(controller, params, nominal, p, state0, n_steps,
-                                             decimation=n_steps))(plants)
+                                             decimation=n_steps, reference=reference))(plants)
         return res.metrics.ise, res.diverged
     return jax.jit(run)
+
+
+def _as_model(p):
+    """Seed parameters (a batch of them, or one) as ``Model``s of ``SEED_STRUCTURE``."""
+    return Model(SEED_STRUCTURE, seed_model_params(p) if p.mass.ndim == 1
+                 else jax.vmap(seed_model_params)(p))
+
+
+def _model_plants(model, batch, seed=0):
+    """``batch`` plants of ``model``: masses, volumes and added mass scaled by U(0.95, 1.05)
+    each, as ``_plants``."""
+    rng = np.random.default_rng(seed)
+    dtype = model.params.mass.dtype
+    scale = [jnp.asarray(1 + 0.05 * rng.uniform(-1, 1, batch), dtype) for _ in range(3)]
+    base = model.params
+    params = jax.vmap(lambda m, v, a: base.replace(mass=base.mass * m, volume=base.volume * v,
+                                                   added_mass=base.added_mass * a))(*scale)
+    return Model(model.structure, params)
+
+
+def measure_generic(record, batches=(1, 64, 1024), rounds=7, model_name=None):
+    """Item 7: the seed's closed loop through ``dynamics.chain`` against the fast path; each
+    row goes to ``record(section, row)`` as it is measured (``generic_seed``,
+    ``generic_model``)."""
+    from jaxuvms.dynamics.model_io import load
+
+    dtype = jnp.float64
+    state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
+    nominal = nominal_model(scenario_plant("default", dtype))
+    for batch in batches:
+        n_steps = 50 if batch >= 1024 else 200
+        plants = _plants(batch, dtype)
+        for controller in (BS, NN, DL):
+            params = controller.default_params(dtype)
+            calls, compile_s, outputs = {}, {}, {}
+            for path, nom, pl in (("fast_path", nominal, plants),
+                                  ("generic", _as_model(nominal), _as_model(plants))):
+                start = time.perf_counter()
+                exe = _forward_fn(controller, n_steps).lower(params, nom, pl, state0).compile()
+                compile_s[path] = time.perf_counter() - start
+                outputs[path] = exe(params, nom, pl, state0)
+                calls[path] = (lambda e=exe, g=params, n=nom, q=pl: jax.block_until_ready(
+                    e(g, n, q, state0)))
+            ise_f, ise_g = (np.asarray(outputs[k][0]) for k in ("fast_path", "generic"))
+            res = harness.interleaved(calls, rounds)
+            per = batch * n_steps
+            row = {"controller": controller.name, "batch": batch, "n_steps": n_steps,
+                   "compile_s": compile_s,
+                   "median_us": {k: 1e6 * v / per for k, v in res["median_s"].items()},
+                   "best_us": {k: 1e6 * v / per for k, v in res["best_s"].items()},
+                   "rounds_won": res["rounds_won"],
+                   "ise_max_relative_difference": float(np.max(np.abs(ise_g - ise_f)
+                                                               / np.abs(ise_f))),
+                   "load_average": os.getloadavg()}
+            row["generic_over_fast_path"] = {
+                "median": row["median_us"]["generic"] / row["median_us"]["fast_path"],
+                "best": row["best_us"]["generic"] / row["best_us"]["fast_path"],
+                "compile": compile_s["generic"] / compile_s["fast_path"]}
+            record("generic_seed", row)
+            print(f"[generic] {controller.name:3s} B={batch:5d}: median "
+                  f"{row['median_us']['generic']:8.3f} vs {row['median_us']['fast_path']:8.3f} "
+                  f"us/member-step (generic vs fast path, {row['generic_over_fast_path']['median']:.3f}x),"
+                  f" compile {compile_s['generic']:.1f} vs {compile_s['fast_path']:.1f} s, "
+                  f"ISE rel. difference {row['ise_max_relative_difference']:.1e}, load "
+                  f"{row['load_average'][0]:.1f}", flush=True)
+    if model_name is not None:
+        model = load(model_name)
+        n = model.structure.n_dof
+        start = np.zeros(n)
+        state = State(jnp.asarray(start, model.params.mass.dtype), jnp.zeros(n, dtype))
+        params = DL.params_for(model, dtype)
+        for batch in batches:
+            n_steps = 50 if batch >= 1024 else 200
+            plants = _model_plants(model, batch)
+            t0 = time.perf_counter()
+            exe = _forward_fn(DL, n_steps, hold_and_sway(model, start)).lower(
+                params, model, plants, state).compile()
+            c = time.perf_counter() - t0
+            t = harness.timed(lambda e=exe, q=plants: jax.block_until_ready(
+                e(params, model, q, state)), max_rep=rounds, min_rep=2, warmup=1)
+            r = {"model": model.structure.name, "n_dof": n, "batch": batch, "n_steps": n_steps,
+                 "compile_s": c, "best_us": 1e6 * t["best_s"] / (batch * n_steps),
+                 "load_average": os.getloadavg()}
+            record("generic_model", r)
+            print(f"[generic] DL on {r['model']} B={batch:5d}: {r['best_us']:8.3f} "
+                  f"us/member-step, compile {c:.1f} s", flush=True)
 
 
 def _best_time(fn, *args, repeats=3):
@@ -407,14 +501,22 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=7, help="rounds of the yardstick (item 5)")
     ap.add_argument("--profile", action="store_true",
                     help="only the kernel time per part and stage of the DL loop (item 6)")
+    ap.add_argument("--generic-only", action="store_true",
+                    help="only the seed's loop through the generic dynamics against the fast "
+                         "path (item 7)")
+    ap.add_argument("--model", help="with --generic-only: also this model's DL loop (a "
+                                    "built-in name or a model file)")
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds: must be >= 1, got {args.rounds}")
+    if args.model and not args.generic_only:
+        ap.error("--model: only with --generic-only")
     batches = (1, 1024) if args.quick else (1, 16, 256, 1024, 4096)
     if args.full:
         batches += (16384,)
     results = harness.Results(args.out, __file__, argv, mujoco=None, parts=None, forward=[],
-                              reverse=[], yardstick_rounds=None)
+                              reverse=[], yardstick_rounds=None, generic_seed=[],
+                              generic_model=[])
     print("[machine]", harness.describe(results["machine"]), flush=True)
 
     def yardstick_rounds():
@@ -426,6 +528,10 @@ def main(argv=None):
 
     if args.yardstick_only:
         yardstick_rounds()
+        return 0
+    if args.generic_only:
+        measure_generic(results.add, (1, 64) if args.quick else (1, 64, 1024),
+                        rounds=args.rounds, model_name=args.model)
         return 0
     if args.profile:
         results.add("profile", profile_stages())

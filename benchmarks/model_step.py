@@ -8,12 +8,21 @@
      params)``) and four of them (an RK4 step's dynamics, without the integration).
   2. The seed model in water with a (0.2, 0, 0) m/s current: the generic RK4 step beside
      today's fast path (``jaxuvms.dynamics.step``, as benchmarks/step_throughput.py calls it)
-     at batch 1 and 64, step time and compile time, timed interleaved; and XLA's FLOP count
+     at batch 1 and 64, step time and compile time, timed interleaved, and at batch 64 with
+     the parameters batched over the members too (masses and added mass scaled by
+     U(0.95, 1.05), as a sweep's plants; each path's parameters split into scalars once
+     before the loop, ``chain.entries`` / ``recursive.param_entries``, as the rollouts do);
+     and XLA's FLOP count
      per member of one vmapped step, of one vmapped mass matrix (the fast path's: the
      Jacobian path's ``dynamics.mass_matrix``) and of one vmapped forward dynamics, both
      paths.
 
     python benchmarks/model_step.py [--quick] [--batch 64] [--max-n 7] [--out FILE]
+
+On a machine shared with other jobs, ``taskset -c 0 python benchmarks/model_step.py`` runs it on
+one core: XLA:CPU runs independent kernels of one program concurrently on its threads, and
+on two cores the generic program's time then depends on how they are scheduled (two modes,
+about 1.5x apart, from one process to the next; ``benchmarks/README.md``).
 
 Writes benchmarks/results/model_step.json (``harness.Results``).
 """
@@ -36,6 +45,7 @@ from jaxuvms.dynamics import (
     chain,
     forward_dynamics,
     mass_matrix,
+    recursive,
     seed_uvms,
     step,
     updated,
@@ -102,6 +112,24 @@ def scan_runner(step_fn, n_steps):
     return run
 
 
+def batched_runner(step_fn, split, n_steps):
+    """As ``scan_runner`` with the model's parameters batched over the members too, each
+    member's split into scalars once before the loop (``split``), as the rollouts do."""
+    def run(m, state, tau):
+        m = jax.vmap(split)(m)
+        batched = jax.vmap(step_fn)
+        return jax.lax.scan(lambda s, _: (batched(m, s, tau), None), state, None,
+                            length=n_steps)[0]
+    return run
+
+
+def perturbed_seed(p, batch, seed=0):
+    """``batch`` copies of the seed parameters ``p``, masses and added mass scaled by
+    U(0.95, 1.05) per member."""
+    scale = jnp.asarray(1 + 0.05 * np.random.default_rng(seed).uniform(-1, 1, batch))
+    return jax.vmap(lambda s: p.replace(mass=p.mass * s, added_mass=p.added_mass * s))(scale)
+
+
 def compile_timed(fn, *args):
     t0 = time.perf_counter()
     exe = jax.jit(fn).lower(*args).compile()
@@ -121,6 +149,36 @@ def flops_per_member(fn, model, *batched):
     vmapped = lambda m, *b: jax.vmap(lambda *x: fn(m, *x))(*b)  # noqa: E731
     cost = harness.xla_cost(jax.jit(vmapped).lower(model, *batched).compile())
     return float(cost["flops"]) / batched[0].shape[0] if "flops" in cost else None
+
+
+def measure_seed_batched_params(res, args, p):
+    """Item 2's batch with the parameters batched over the members, both paths interleaved."""
+    batch, n_steps = args.batch, 20 if args.quick else 50
+    plants = perturbed_seed(p, batch)
+    models = Model(SEED_STRUCTURE, jax.vmap(seed_model_params)(plants))
+    state, tau = states(9, batch)
+    gen, gen_c = compile_timed(batched_runner(generic_step, chain.entries, n_steps), models,
+                               state, tau)
+    fast, fast_c = compile_timed(batched_runner(fast_step, recursive.param_entries, n_steps),
+                                 plants, state, tau)
+    agree = float(jnp.max(jnp.abs(gen(models, state, tau).xi - fast(plants, state, tau).xi)))
+    r = harness.interleaved({
+        "generic": lambda: jax.block_until_ready(gen(models, state, tau)),
+        "fast_path": lambda: jax.block_until_ready(fast(plants, state, tau)),
+    }, rounds=3 if args.quick else 5)
+    per = batch * n_steps
+    rec = {"batch": batch, "n_steps": n_steps, "parameters": "batched", "generic_compile_s":
+           gen_c, "fast_path_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
+           "loadavg": list(os.getloadavg())}
+    for name in ("generic", "fast_path"):
+        rec[f"{name}_us_per_member_step"] = r["best_s"][name] / per * 1e6
+        rec[f"{name}_median_us_per_member_step"] = r["median_s"][name] / per * 1e6
+    res.add("seed", rec)
+    print(f"seed B={batch}, batched parameters: {rec['generic_us_per_member_step']:8.2f} vs "
+          f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast path, "
+          f"best; medians {rec['generic_median_us_per_member_step']:.2f} vs "
+          f"{rec['fast_path_median_us_per_member_step']:.2f}), compile {gen_c:5.1f} vs "
+          f"{fast_c:5.1f} s, |xi diff| {agree:.1e}", flush=True)
 
 
 def measure_chains(res, args):
@@ -193,8 +251,10 @@ def measure_seed(res, args):
             rec[f"{name}_median_us_per_member_step"] = r["median_s"][name] / per * 1e6
         res.add("seed", rec)
         print(f"seed B={batch}: {rec['generic_us_per_member_step']:8.2f} vs "
-              f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step "
-              f"(generic vs fast path), compile {gen_c:5.1f} vs {fast_c:5.1f} s, "
+              f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast "
+              f"path, best; medians {rec['generic_median_us_per_member_step']:.2f} vs "
+              f"{rec['fast_path_median_us_per_member_step']:.2f}), compile {gen_c:5.1f} vs "
+              f"{fast_c:5.1f} s, "
               f"|xi diff| {agree:.1e}; XLA FLOP per member: step "
               f"{rec['generic_step_flops_per_member']:.0f} vs "
               f"{rec['fast_path_step_flops_per_member']:.0f}, M "
@@ -215,6 +275,7 @@ def main(argv=None):
                           current=list(CURRENT))
     print(harness.describe(res["machine"]), flush=True)
     measure_seed(res, args)
+    measure_seed_batched_params(res, args, updated(seed_uvms(jnp.float64), current=CURRENT))
     measure_chains(res, args)
 
 
