@@ -183,8 +183,10 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         controller.update).parameters
 
     if is_model(plant):
+        plant_entries = chain.entries(plant)  # split once, not at every step
+
         def advance(state, tau, f_ee):
-            return chain.step(plant, state, tau, dt, f_ee=f_ee, method=method)
+            return chain.step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
 
         def is_valid(state):
             return chain.state_is_valid(plant, state, max_abs, dt)
