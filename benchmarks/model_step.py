@@ -151,6 +151,19 @@ def flops_per_member(fn, model, *batched):
     return float(cost["flops"]) / batched[0].shape[0] if "flops" in cost else None
 
 
+def record_times(rec, timing, member_steps):
+    """Both paths' best and median us per member-step of ``harness.interleaved``'s ``timing``
+    into ``rec``; returns the line that says them."""
+    for name in ("generic", "fast_path"):
+        rec[f"{name}_us_per_member_step"] = timing["best_s"][name] / member_steps * 1e6
+        rec[f"{name}_median_us_per_member_step"] = timing["median_s"][name] / member_steps * 1e6
+    return (f"{rec['generic_us_per_member_step']:8.2f} vs "
+            f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast path, "
+            f"best; medians "
+            f"{rec['generic_median_us_per_member_step']:.2f} vs "
+            f"{rec['fast_path_median_us_per_member_step']:.2f})")
+
+
 def measure_seed_batched_params(res, args, p):
     """Item 2's batch with the parameters batched over the members, both paths interleaved."""
     batch, n_steps = args.batch, 20 if args.quick else 50
@@ -170,15 +183,10 @@ def measure_seed_batched_params(res, args, p):
     rec = {"batch": batch, "n_steps": n_steps, "parameters": "batched", "generic_compile_s":
            gen_c, "fast_path_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
            "loadavg": list(os.getloadavg())}
-    for name in ("generic", "fast_path"):
-        rec[f"{name}_us_per_member_step"] = r["best_s"][name] / per * 1e6
-        rec[f"{name}_median_us_per_member_step"] = r["median_s"][name] / per * 1e6
+    times = record_times(rec, r, per)
     res.add("seed", rec)
-    print(f"seed B={batch}, batched parameters: {rec['generic_us_per_member_step']:8.2f} vs "
-          f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast path, "
-          f"best; medians {rec['generic_median_us_per_member_step']:.2f} vs "
-          f"{rec['fast_path_median_us_per_member_step']:.2f}), compile {gen_c:5.1f} vs "
-          f"{fast_c:5.1f} s, |xi diff| {agree:.1e}", flush=True)
+    print(f"seed B={batch}, batched parameters: {times}, compile {gen_c:5.1f} vs {fast_c:5.1f} s, "
+          f"|xi diff| {agree:.1e}", flush=True)
 
 
 def measure_chains(res, args):
@@ -246,15 +254,9 @@ def measure_seed(res, args):
             chain.forward_dynamics, model, state.zeta, state.xi, tau)
         rec["fast_path_forward_dynamics_flops_per_member"] = flops_per_member(
             forward_dynamics, p, state.zeta, state.xi, tau)
-        for name in ("generic", "fast_path"):
-            rec[f"{name}_us_per_member_step"] = r["best_s"][name] / per * 1e6
-            rec[f"{name}_median_us_per_member_step"] = r["median_s"][name] / per * 1e6
+        times = record_times(rec, r, per)
         res.add("seed", rec)
-        print(f"seed B={batch}: {rec['generic_us_per_member_step']:8.2f} vs "
-              f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast "
-              f"path, best; medians {rec['generic_median_us_per_member_step']:.2f} vs "
-              f"{rec['fast_path_median_us_per_member_step']:.2f}), compile {gen_c:5.1f} vs "
-              f"{fast_c:5.1f} s, "
+        print(f"seed B={batch}: {times}, compile {gen_c:5.1f} vs {fast_c:5.1f} s, "
               f"|xi diff| {agree:.1e}; XLA FLOP per member: step "
               f"{rec['generic_step_flops_per_member']:.0f} vs "
               f"{rec['fast_path_step_flops_per_member']:.0f}, M "
