@@ -2,7 +2,10 @@
 
 ``make test`` calls this. One process per folder (and one for the top-level ``test_*.py``
 files): a single process that compiled every folder's XLA programs crashed once inside the
-XLA:CPU compiler (segmentation fault after ~200 tests); each folder passes in its own process.
+XLA:CPU compiler (segmentation fault after ~200 tests), and so did the tests/dynamics process
+once it held 24 files (an abort inside XLA's compile after ~180 tests, a test that passes
+alone); so a folder of more than ``FILES_PER_GROUP`` test files runs as several processes of
+consecutive files.
 Most of the suite's time is XLA compilation, which runs on one core, so folders run in parallel,
 as many at once as there are cores (at most one per 6 GiB of memory: a folder's process peaks
 near 4.5 GiB), the heaviest folders first. Each folder's output is printed whole when it ends,
@@ -26,13 +29,25 @@ TESTS = Path(__file__).resolve().parent
 # Longest first (wall times of the last full runs), so the slowest folder never starts last.
 HEAVY_FIRST = ("control", "dynamics", "sweep", "tune", "hardware", "bench")
 GIB_PER_JOB = 6
+FILES_PER_GROUP = 12
+
+
+def _chunks(folder: str) -> list[list[str]]:
+    """The folder as one group, or its test files in consecutive groups of at most
+    ``FILES_PER_GROUP``."""
+    files = sorted(str(p) for p in (TESTS / folder).glob("test_*.py"))
+    if len(files) <= FILES_PER_GROUP:
+        return [[str(TESTS / folder)]]
+    n = -(-len(files) // FILES_PER_GROUP)
+    size = -(-len(files) // n)
+    return [files[i:i + size] for i in range(0, len(files), size)]
 
 
 def groups() -> list[list[str]]:
     folders = sorted(p.name for p in TESTS.iterdir()
                      if p.is_dir() and any(p.glob("test_*.py")))
     order = [f for f in HEAVY_FIRST if f in folders] + [f for f in folders if f not in HEAVY_FIRST]
-    out = [[str(TESTS / f)] for f in order]
+    out = [chunk for f in order for chunk in _chunks(f)]
     top = sorted(str(p) for p in TESTS.glob("test_*.py"))
     if top:
         out.insert(min(len(out), len(HEAVY_FIRST) - 2), top)
