@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import time
 
 import harness
@@ -255,8 +256,13 @@ def measure_seed(res, args):
         rec["fast_path_forward_dynamics_flops_per_member"] = flops_per_member(
             forward_dynamics, p, state.zeta, state.xi, tau)
         times = record_times(rec, r, per)
+        for name, exe in (("generic", gen), ("fast_path", fast)):  # in the optimised program
+            rec[f"{name}_sines_and_cosines"] = len(re.findall(r" (?:sine|cosine)\(",
+                                                              exe.as_text()))
         res.add("seed", rec)
         print(f"seed B={batch}: {times}, compile {gen_c:5.1f} vs {fast_c:5.1f} s, "
+              f"sines and cosines in the step's program {rec['generic_sines_and_cosines']} vs "
+              f"{rec['fast_path_sines_and_cosines']}, "
               f"|xi diff| {agree:.1e}; XLA FLOP per member: step "
               f"{rec['generic_step_flops_per_member']:.0f} vs "
               f"{rec['fast_path_step_flops_per_member']:.0f}, M "

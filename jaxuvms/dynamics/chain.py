@@ -180,8 +180,8 @@ def entries(model: Model) -> Model:
     tuples), which every function of this module reads as it reads the arrays. Split once per
     step (``step``), not at every RK4 stage: with parameters batched over members (a sweep's
     plants) each stage sliced every stacked field again and read a body's 6x6 added mass with
-    a 288-byte stride (the seed's RK4 step at B = 64 with batched parameters: 1.49x the fast
-    path's time without, 1.14x with; ``benchmarks/README.md``, "Generic dynamics")."""
+    a 288-byte stride (the time of the seed's step: ``benchmarks/README.md``, "Generic
+    dynamics: time")."""
     if isinstance(model.params.mass, tuple):
         return model
     fields = {f: _entries(getattr(model.params, f)) for f in model.params.__dataclass_fields__}
