@@ -226,10 +226,10 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         carry, outputs = jax.lax.scan(one, carry, k0 + jnp.arange(decimation))
         return carry, jax.tree_util.tree_map(lambda x: x[0], outputs)
 
-    if checkpoint and decimation > 1:
-        block = jax.checkpoint(block)
-    elif decimation == 1:
+    if decimation == 1:
         block = one
+    elif checkpoint:
+        block = jax.checkpoint(block)
 
     if error is None:
         shape = jax.eval_shape(reference, 0, dt).pos.shape  # shape only, no ops traced
