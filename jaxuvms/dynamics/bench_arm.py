@@ -17,9 +17,9 @@ M, C dq and G of the bodies above computed by the generic rigid-body dynamics
 ``dynamics.chain`` on ``arm_model(params)`` (the built-in model ``ax12-bench`` with these
 parameters' numbers: one rigid-body implementation for every model) plus the motors'
 reflected inertia ``diag(rotor_inertia)`` on M (not part of the ``Model``, which has no
-armature), and
-``f_fric = f_s tanh(dq / v_s) + b dq`` (Coulomb smoothed with an explicit width so gradients
-exist, plus viscous). The servo model below drives it.
+armature), and ``f_fric = f_s Sign(dq) + b dq``: Coulomb friction at the static level ``f_s``
+(set-valued at rest: any torque in ``[-f_s, f_s]`` that holds the joint) plus viscous. The
+servo model below drives it.
 
 AX-12A servo (Sec. 5.1, SPEC section 7, ``shared/reference/dynamixel.md``). Positions are 10
 bit over 300 deg (``RAD_PER_COUNT``), 0 rad at 512 counts, counts grow counter-clockwise = +q.
@@ -36,10 +36,19 @@ The goal, torque limit and moving speed are rounded to their integer registers. 
 controller acts on the continuous angle (the servo's potentiometer reading is finer than
 what it reports); ``measure`` quantises as the servo reports.
 
-Integration: substeps of at most ``MAX_SUBSTEP`` = 1 ms, semi-implicit Euler with the stiff
-velocity-linear terms (back-EMF damping, viscous friction and the linearised smoothed Coulomb
-friction) taken implicitly, so the 0.25 N m s/rad back-EMF damping on the 1e-4 kg m^2 wrist
-is stable at 1 ms.
+Integration: substeps of at most ``MAX_SUBSTEP`` = 1 ms, semi-implicit Euler
+(``q+ = q + h dq+``) with every velocity-dependent torque taken at the new velocity ``dq+``:
+the back-EMF and viscous damping (linear, so the 0.25 N m s/rad back-EMF damping on the
+1e-4 kg m^2 wrist is stable at 1 ms) and the Coulomb friction, fully implicit as a
+velocity-level complementarity problem (the "stiction as a constraint" step; e.g. Stewart
+(2000), *Rigid-body dynamics with friction and impact*, SIAM Review 42(1)): ``(M + h B) dq+ =
+M dq + h (tau - C dq - G) - p``, the friction impulse ``p_i = h f_i`` with ``|f_i| <= f_s``
+where ``dq+_i = 0`` and ``f_i = f_s sign(dq+_i)`` where it slides (``stick_slip_velocity``).
+So a joint whose other torques stay within the static level stays exactly at rest, one that
+breaks away slides against exactly ``f_s``, and friction never adds energy (``p . dq+ >= 0``).
+Differentiable: the derivative is the implicit step's own, that of the linear solve on the
+step's stick-slip pattern (exact wherever the pattern does not change, i.e. almost
+everywhere; the solution is a continuous, piecewise smooth function of the parameters).
 
 Rounding uses a straight-through estimator (``x + stop_gradient(round(x) - x)``): forward
 values are exact integers, gradients pass as if the rounding were the identity.
@@ -68,6 +77,7 @@ RAD_PER_COUNT = math.radians(300.0 / POSITION_MAX_COUNTS)  # 0.2933 deg/count (S
 RAD_S_PER_SPEED_UNIT = 0.111 * 2.0 * math.pi / 60.0  # 0.111 rpm per count (Sec. 5.1)
 MAGNITUDE_MAX = 1023  # torque limit, moving speed, present speed/load magnitudes
 MAX_SUBSTEP = 1e-3  # s
+STICK_SLIP_SWEEPS = 8  # Gauss-Seidel sweeps that find the Coulomb step's stick-slip pattern
 
 
 class BenchState(NamedTuple):
@@ -112,7 +122,9 @@ class BenchParams:
       gravity: () m/s^2.
       zero_offset: (4,) rad, link angle from the kinematic zero (upright) at 512 counts.
       static_friction: (4,) N m, Coulomb level (Sec. 5.5.3: 80, 80, 100, 100 counts).
-      friction_velocity: (4,) rad/s, tanh width of the smoothed Coulomb friction.
+      friction_velocity: (4,) rad/s, the tanh width of the controllers' smoothed model of it
+        (``control.bench``'s friction feedforward ``f tanh(dq_d / v_s)``); the plant's own
+        Coulomb friction (the step) is exact, without a width.
       viscous_friction: (4,) N m s/rad, beyond the motor's back EMF.
       stall_torque: (4,) N m at 12 V (Sec. 5.1).
       no_load_speed: (4,) rad/s at 12 V (59 rpm, AX-12A datasheet).
@@ -222,8 +234,8 @@ def bench_params(
     """A validated parameter set; defaults are Table 5.1, Sec. 5.1 and the AX-12A defaults.
 
     The static friction default is the text's estimate (80, 80, 100, 100 counts = 0.117, 0.117,
-    0.147, 0.147 N m, Sec. 5.5.3) taken as the plant's. ``friction_velocity`` 0.01 rad/s is
-    about one speed unit. No viscous friction beyond the back EMF and no rotor inertia are
+    0.147, 0.147 N m, Sec. 5.5.3) taken as the plant's. ``friction_velocity`` 0.01 rad/s (the
+    controllers' smoothing width) is about one speed unit. No viscous friction beyond the back EMF and no rotor inertia are
     given in the text (both 0).
     """
     dt = float_dtype(dtype)
@@ -425,12 +437,6 @@ def inverse_dynamics(params: BenchParams, q, dq, ddq):
     return chain.inverse_dynamics(arm_model(params), q, dq, ddq) + params.rotor_inertia * ddq
 
 
-def friction_torque(params: BenchParams, dq):
-    """``f_fric = f_s tanh(dq / v_s) + b dq`` (4,): always opposes motion (dq f_fric >= 0)."""
-    return (params.static_friction * jnp.tanh(dq / params.friction_velocity)
-            + params.viscous_friction * dq)
-
-
 def energy(params: BenchParams, state: BenchState):
     """Kinetic plus potential energy, J."""
     m = mass_matrix(params, state.q)
@@ -495,20 +501,71 @@ def back_emf_damping(params: BenchParams):
     return params.stall_torque / params.no_load_speed
 
 
+def _soft_threshold(r, bound):
+    """``sign(r) max(|r| - bound, 0)``: the velocity-level Coulomb law of one joint."""
+    return jnp.sign(r) * jnp.maximum(jnp.abs(r) - bound, 0.0)
+
+
+def _gauss_seidel(a, b, bound, sweeps):
+    """``sweeps`` projected Gauss-Seidel sweeps for ``stick_slip_velocity``'s problem from
+    rest: each joint's velocity in turn solved exactly with the others held (coordinate
+    descent on the convex ``0.5 v a v - b v + sum bound |v|``; converges for SPD ``a``)."""
+    n = b.shape[-1]
+
+    def sweep(_, v):
+        for i in range(n):
+            r = b[i] - a[i] @ v + a[i, i] * v[i]
+            v = v.at[i].set(_soft_threshold(r, bound[i]) / a[i, i])
+        return v
+
+    return jax.lax.fori_loop(0, sweeps, sweep, jnp.zeros_like(b))
+
+
+def stick_slip_velocity(a, b, bound, sweeps=STICK_SLIP_SWEEPS):
+    """The velocity of an implicit step with Coulomb friction: ``(v, p)``, each (n,).
+
+    ``v`` solves ``a v = b - p`` with the friction impulse ``p_i`` in ``bound_i Sign(v_i)``:
+    ``|p_i| <= bound_i`` where ``v_i = 0`` (stuck), ``p_i = bound_i sign(v_i)`` where it slides
+    (a velocity-level complementarity problem; the unique minimiser of the strictly convex
+    ``0.5 v^T a v - b^T v + sum_i bound_i |v_i|``). ``a`` (n, n) symmetric positive definite
+    (here ``M + h B``), ``b`` (n,) the momentum the step reaches without friction (``a``'s
+    units times rad/s), ``bound`` (n,) >= 0 (``h f_s``).
+
+    Solved as: ``sweeps`` projected Gauss-Seidel sweeps (``_gauss_seidel``) give the
+    stick-slip pattern (which joints stick, which way the others slide), then the linear
+    system of that pattern is solved exactly (stuck ``v_i = 0``, sliding ``p_i`` known). If the
+    pattern's solution is not consistent (a sliding joint reversing or a stuck one needing more
+    than ``bound``: the sweeps had not settled it), the sweeps' own iterate is returned (each
+    of its joints obeys the law given the others'). Differentiable: the pattern is held (no
+    derivative), the derivative is that of the pattern's linear solve (the implicit step's own,
+    exact where the pattern does not change).
+    """
+    settled = jax.lax.stop_gradient(_gauss_seidel(*jax.lax.stop_gradient((a, b, bound)),
+                                                  sweeps))
+    free = settled != 0.0
+    direction = jnp.sign(settled)
+    both = free[:, None] & free[None, :]
+    exact = jnp.linalg.solve(jnp.where(both, a, jnp.eye(b.shape[-1], dtype=a.dtype)),
+                             jnp.where(free, b - bound * direction, 0.0))
+    impulse = b - a @ exact
+    slack = 1e-9 * jax.lax.stop_gradient(bound + jnp.abs(b))
+    consistent = jnp.all(jnp.where(free, direction * exact > 0.0,
+                                   jnp.abs(impulse) <= bound + slack))
+    v = jnp.where(consistent, exact, exact + jax.lax.stop_gradient(settled - exact))
+    return v, b - a @ v
+
+
 def _substep(params: BenchParams, model: Model, state: BenchState, servo_input: ServoInput, h):
-    """One semi-implicit Euler step of the arm ``model = arm_model(params)``; velocity-linear
-    stiff terms implicit (linearised)."""
+    """One semi-implicit Euler step of the arm ``model = arm_model(params)``: the damping and
+    the Coulomb friction at the new velocity (module doc)."""
     q, dq = state
     drive, drive_damping = _drive(params, q, dq, servo_input)
-    f_s, v_s = params.static_friction, params.friction_velocity
-    coulomb = f_s * jnp.tanh(dq / v_s)
-    coulomb_slope = f_s / v_s * (1.0 - jnp.tanh(dq / v_s) ** 2)
-    damping = drive_damping + params.viscous_friction + coulomb_slope
+    damping = drive_damping + params.viscous_friction
     m, bias = chain.mass_matrix_and_bias(model, q, dq)  # M, C dq + G of (5.1), one pass
     m = m + jnp.diag(params.rotor_inertia)  # the rotors' reflected inertia on M's diagonal
-    explicit = drive - bias - coulomb + coulomb_slope * dq
-    # (M + h B) dq+ = M dq + h (tau_explicit): damping B dq+ taken at the new velocity.
-    dq_next = jnp.linalg.solve(m + h * jnp.diag(damping), m @ dq + h * explicit)
+    # (5.1) at dq+: (M + h B) dq+ = M dq + h (tau_drive - C dq - G) - h f_coulomb.
+    dq_next, _ = stick_slip_velocity(m + h * jnp.diag(damping), m @ dq + h * (drive - bias),
+                                     h * params.static_friction)
     return BenchState(q + h * dq_next, dq_next)
 
 

@@ -180,22 +180,21 @@ def test_speed_limit_respected(params):
     assert max(free) > 2.0 * limit
 
 
-def test_friction_never_adds_energy(params, rng):
-    dq = jnp.asarray(rng.normal(size=(200, 4)) * 0.05)
-    viscous = ba.updated(params, viscous_friction=np.full(4, 0.01))
-    power = jax.vmap(lambda v: v * ba.friction_torque(viscous, v))(dq)
-    assert np.all(np.asarray(power) >= 0.0)
-    # Servo drive off (torque limit 0) and no gravity: back EMF and friction only dissipate.
-    plant = ba.updated(viscous, gravity=0.0)
+def test_an_unpowered_arm_only_loses_energy(params):
+    """Servo drive off (torque limit 0) and no gravity: back EMF and friction only dissipate,
+    and the Coulomb friction stops the arm in finite time: exactly at rest within 50 ms (the
+    friction step itself: tests/bench/test_coulomb_step.py)."""
+    plant = ba.updated(params, viscous_friction=np.full(4, 0.01), gravity=0.0)
     state = ba.BenchState(jnp.array([0.2, 0.5, -0.4, 0.3]), jnp.array([1.0, -2.0, 3.0, -4.0]))
     off = _servo(jnp.zeros(4), torque_limit=0.0)
+    step = jax.jit(lambda s: ba.bench_step(plant, s, off, 1e-3))
     energy = jax.jit(ba.energy)
     energies = [float(energy(plant, state))]
-    for _ in range(6):
-        state = _step(plant, state, off)
+    for _ in range(50):
+        state = step(state)
         energies.append(float(energy(plant, state)))
-    assert np.all(np.diff(energies) < 0.0)
-    assert energies[-1] < 0.01 * energies[0]
+    assert np.all(np.diff(energies) <= 0.0) and energies[1] < energies[0]
+    assert np.all(np.asarray(state.dq) == 0.0) and energies[-1] == 0.0
 
 
 @pytest.mark.parametrize("field, value", [
@@ -239,9 +238,8 @@ def test_vmap_over_servo_parameters_equals_a_loop(params):
     for i in range(3):
         single = _step(jax.tree_util.tree_map(lambda x: x[i], batch), state, servo)
         np.testing.assert_allclose(batched.q[i], single.q, rtol=1e-12, atol=1e-15)
-        # dq: to 1e-12 of its largest entry. The batched and the single program round
-        # differently (1e-16), and the step's Coulomb friction, steep within its 0.01 rad/s
-        # width, amplifies that in a slow joint (3.5e-13 rad/s on 0.04 measured).
+        # dq: to 1e-12 of its largest entry (the batched and the single program round
+        # differently, 1e-16).
         np.testing.assert_allclose(batched.dq[i], single.dq, rtol=0,
                                    atol=1e-12 * float(np.abs(single.dq).max()))
     # The perturbation matters: a steeper slope lags more.
