@@ -23,7 +23,11 @@ accumulating, and in a vmapped batch the other members are untouched. The start 
 same way: a member that starts invalid is flagged at step 0 (``diverged_step`` 0, zero
 metrics) and keeps ``state0``. ``checkpoint=True`` wraps the per-step and the
 per-sample bodies in ``jax.checkpoint`` (two-level), so reverse-mode memory grows with
-``n_steps / decimation + decimation`` instead of ``n_steps``.
+``n_steps / decimation + decimation`` carries instead of ``n_steps`` steps' residuals;
+``checkpoint="sample"`` wraps the per-sample body only: reverse mode keeps one carry per
+sample and, for the sample being differentiated, every step's residuals (``decimation`` of
+them), and recomputes each step once instead of twice (benchmarks/README.md, "The gradient's
+checkpoints").
 
 Task space and contact (Chapter 4), both optional and static:
   ``output(plant, zeta, xi) -> y``: the tracked quantity, so that ``e = ref.pos - y`` (default:
@@ -64,6 +68,7 @@ from jaxuvms.dynamics import DEFAULT_DT, State, chain, checks, state_is_valid, s
 from jaxuvms.dynamics.recursive import param_entries
 
 DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member counts as diverged
+CHECKPOINTS = (False, True, "sample")  # closed_loop's checkpoint: none, two-level, per sample
 
 
 class Metrics(NamedTuple):
@@ -123,7 +128,7 @@ def _select(keep_new, new, old):
 
 def closed_loop(controller: Controller, ctrl_params, nominal, plant,
                 state0: State, n_steps: int, dt=DEFAULT_DT, reference=joint_task,
-                decimation: int = 1, checkpoint: bool = False, max_abs=DEFAULT_MAX_ABS,
+                decimation: int = 1, checkpoint: bool | str = False, max_abs=DEFAULT_MAX_ABS,
                 method: str = "rk4", output=None, contact=None,
                 contact_params=None, error=None) -> ClosedLoop:
     """Simulate ``n_steps`` steps of the closed loop (jitted); see the module docstring.
@@ -131,8 +136,8 @@ def closed_loop(controller: Controller, ctrl_params, nominal, plant,
     ``nominal`` and ``plant``: each a ``UVMSParams`` or a ``Model`` (of the same ``n_dof``).
 
     ``controller`` (a ``Controller``), ``reference`` (``reference(k, dt) -> Reference``),
-    ``n_steps``, ``decimation``, ``checkpoint``, ``method``, ``output``, ``contact`` and
-    ``error`` are static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
+    ``n_steps``, ``decimation``, ``checkpoint`` (one of ``CHECKPOINTS``: the module docstring),
+    ``method``, ``output``, ``contact`` and ``error`` are static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
     ``contact_params``; vmap it over any of them.
 
     Checked when traced, each failure a ``ValueError`` naming the argument: ``n_steps`` and
@@ -143,6 +148,8 @@ def closed_loop(controller: Controller, ctrl_params, nominal, plant,
     checked.
     """
     checks.step_size(dt)
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint: must be one of {CHECKPOINTS}, got {checkpoint!r}")
     return _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps=n_steps, dt=dt,
                         reference=reference, decimation=decimation, checkpoint=checkpoint,
                         max_abs=max_abs, method=method, output=output, contact=contact,
@@ -217,7 +224,7 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         return carry, (state.zeta, state.xi, ref.pos, tau,
                        None if output is None else y, f_ee)
 
-    if checkpoint:
+    if checkpoint is True or (checkpoint and decimation == 1):
         one = jax.checkpoint(one)
 
     def block(carry, k0):

@@ -104,7 +104,8 @@ def test_gain_gradients_match_central_differences(controller, fields):
 
 @pytest.mark.slow  # two reverse-mode compilations of the plant: minutes on 2 cores
 def test_checkpointed_gradient_equals_plain_gradient():
-    """Two-level ``jax.checkpoint`` (per step and per sample block) changes memory, not values.
+    """Two-level ``jax.checkpoint`` (per step and per sample block) and the per-sample one
+    change memory, not values.
 
     BS keeps the compilation cheap: the plant's reverse mode is the same for every controller.
     """
@@ -117,8 +118,16 @@ def test_checkpointed_gradient_equals_plain_gradient():
         return jax.grad(lambda p: _total_ise(BS, p, nominal, plant, state0, 40, decimation=5,
                                              checkpoint=checkpoint))(params)
 
-    for a, b in zip(jax.tree_util.tree_leaves(grad(False)), jax.tree_util.tree_leaves(grad(True))):
-        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-16)
+    plain = jax.tree_util.tree_leaves(grad(False))
+    for mode in (True, "sample"):
+        for a, b in zip(plain, jax.tree_util.tree_leaves(grad(mode))):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-16, err_msg=str(mode))
+
+
+def test_an_unknown_checkpoint_is_refused():
+    with pytest.raises(ValueError, match=r"checkpoint: must be one of \(False, True, 'sample'\)"):
+        closed_loop(BS, BS.default_params(), seed_uvms(), seed_uvms(), _offset_start(), 10,
+                    decimation=5, checkpoint="step")
 
 
 def _perturbed_plants(n, rng):
