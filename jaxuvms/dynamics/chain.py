@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import functools
 
+import chex
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
@@ -80,7 +81,7 @@ from jaxuvms.dynamics.integrator import (
     state_is_valid as _seed_state_is_valid,
 )
 from jaxuvms.dynamics.kinematics import body_to_inertial_rotation, coordinate_rates
-from jaxuvms.dynamics.model import Model, Structure
+from jaxuvms.dynamics.model import Model, ModelParams, Structure
 from jaxuvms.dynamics.recursive import jvp_of_perturbed
 from jaxuvms.dynamics.spatial import (
     cholesky_factor_entries,
@@ -175,17 +176,30 @@ def _entries(x):
     return tuple(_entries(x[k]) for k in range(x.shape[0])) if x.ndim else x
 
 
+@chex.dataclass(frozen=True, mappable_dataclass=False)
+class _Split(ModelParams):
+    """``ModelParams`` as nested tuples of scalars (``entries``) and, per moving body, what
+    its parameters alone determine (``_body_constants``), computed once."""
+
+    body: tuple = ()
+
+
 def entries(model: Model) -> Model:
-    """``model`` with every parameter as nested tuples of its scalars (``ModelParams`` of
-    tuples), which every function of this module reads as it reads the arrays. Split once per
-    step (``step``), not at every RK4 stage: with parameters batched over members (a sweep's
-    plants) each stage sliced every stacked field again and read a body's 6x6 added mass with
-    a 288-byte stride (the time of the seed's step: ``benchmarks/README.md``, "Generic
-    dynamics: time")."""
-    if isinstance(model.params.mass, tuple):
+    """``model`` with every parameter as nested tuples of its scalars, which every function of
+    this module reads as it reads the arrays, and each moving body's inertia ``M_RB + M_A``
+    at its origin, net weight and drag gain computed once (``_body_constants``). Split once
+    per step (``step``), not at every RK4 stage: with parameters batched over members (a
+    sweep's plants) each stage sliced every stacked field again and read a body's 6x6 added
+    mass with a 288-byte stride (the time of the seed's step: ``benchmarks/README.md``,
+    "Generic dynamics: time"), and computed the body constants again."""
+    if isinstance(model.params, _Split):
         return model
-    fields = {f: _entries(getattr(model.params, f)) for f in model.params.__dataclass_fields__}
-    return Model(model.structure, model.params.replace(**fields))
+    p = model.params
+    fields = {f: _entries(getattr(p, f)) for f in ModelParams.__dataclass_fields__}
+    split = _Split(**fields)
+    body = tuple(_body_constants(model.structure, split, i) if i in model.structure.moving_bodies
+                 else None for i in range(model.structure.n_bodies))
+    return Model(model.structure, split.replace(body=body))
 
 
 def _array(x):
@@ -350,7 +364,7 @@ def _hydro_wrench(model: Model, i: int, nu_r):
         v_n = tuple(0.0 if kk == k else v[kk] for kk in range(3))
     else:
         v_n = _sub(v, _scale(_dot(v, axis), axis))
-    gain = 0.5 * p.rho * p.drag_coefficient[i] * p.drag_width[i] * p.cylinder_length[i]
+    gain = _constants(model, i)[3]
     speed = safe_norm(jnp.stack([x for x in v_n if not isinstance(x, float)]))
     force = _scale(gain * speed, v_n)
     return (force, _cross(c, force))
@@ -366,10 +380,8 @@ def _body_wrench(model: Model, i: int, nu, acc, down, v_c, u=None):
     nu_r = (_sub(v, v_c), w)
     h_rb = _rigid_times(mass, com, inertia, nu)
     h_a = _six_times(m_a, nu_r)
-    weight = _scale(mass * p.gravity, down)
-    buoyancy = _scale(p.rho * p.volume[i] * p.gravity, down)
-    restoring = (_sub(buoyancy, weight),
-                 _sub(_cross(_entries(p.cob[i]), buoyancy), _cross(com, weight)))
+    _, net, arm, _ = _constants(model, i)
+    restoring = (_scale(net, down), _cross(arm, down))
     parts = [_rigid_times(mass, com, inertia, acc),                     # (2.19)
              _six_times(m_a, (_add(acc[0], _cross(w, v_c)), acc[1])),   # (2.20)
              _force_cross(nu, h_rb),                                     # C_RB(nu) nu, (2.21)
@@ -429,7 +441,28 @@ def _rnea(model: Model, kinematics, one, xi, xi_dot=None, y=None):
     return (list(wrench[0][0] + wrench[0][1]) if nb0 else []) + tau
 
 
-def _body_inertia(p, i):
+def _body_constants(st: Structure, p, i):
+    """What body ``i``'s parameters alone give: ``(inertia, net, arm, gain)``, its
+    ``M_RB + M_A`` at the origin (``_rigid_and_added``), buoyancy minus weight ``net = (rho V
+    - m) g`` and ``arm = rho V g c_b - m g c_g`` (the restoring wrench (2.36) is ``(net down,
+    arm x down)``), and the cross-flow drag gain ``0.5 rho C_D w L`` (2.29)-(2.30) of a
+    "cylinder" body (else ``None``)."""
+    weight, buoyancy = p.mass[i] * p.gravity, p.rho * p.volume[i] * p.gravity
+    arm = _sub(_scale(buoyancy, _entries(p.cob[i])), _scale(weight, _entries(p.com[i])))
+    gain = (0.5 * p.rho * p.drag_coefficient[i] * p.drag_width[i] * p.cylinder_length[i]
+            if st.hydro[i] == "cylinder" else None)
+    return _rigid_and_added(p, i), buoyancy - weight, arm, gain
+
+
+def _constants(model: Model, i):
+    """Body ``i``'s ``_body_constants``: stored by ``entries``, else computed here."""
+    p = model.params
+    if isinstance(p, _Split):
+        return p.body[i]
+    return _body_constants(model.structure, p, i)
+
+
+def _rigid_and_added(p, i):
     """``M_RB,i + M_A,i`` about body ``i``'s origin in block form ``((a, k), c)``:
     ``a = m I + M_A,ll``, ``k = -m S(c) + M_A,la``, ``c = I_c - m S(c)^2 + M_A,aa`` (2.17)."""
     mass, com = p.mass[i], _entries(p.com[i])
@@ -461,9 +494,9 @@ def _crba(model: Model, placements, one):
     (``_cut``); then per joint ``F = I^c_j S_j`` (a coordinate axis: one column) carried to the
     base by ``X^T``, projected on every joint it passes (the joint block) and, for a floating
     base, the base-joint coupling column."""
-    st, p = model.structure, model.params
+    st = model.structure
     nb0 = _n_base(st)
-    comp = [_body_inertia(p, i) if i in st.moving_bodies else None
+    comp = [_constants(model, i)[0] if i in st.moving_bodies else None
             for i in range(st.n_bodies)]
     for j in reversed(range(st.n_joints)):  # body j + 1 is complete: its descendants come after
         comp[j + 1] = _cut(comp[j + 1], one, "composite")
