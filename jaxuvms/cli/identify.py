@@ -113,9 +113,6 @@ def cmd_identify_bench(args) -> int:
           f"not determine them), {'converged' if fit.converged else 'NOT converged'} in "
           f"{fit.evaluations} evaluations; residual RMS {result.start_rms:.3g} -> "
           f"{fit.residual_rms:.3g} (in units of the quantisation noise)")
-    print(f"  the fitted model's Coulomb friction width: "
-          f"{', '.join(f'{w:g}' for w in result.params.friction_velocity.tolist())} rad/s "
-          f"(at least {bench.FIT_WIDTH}: see identify.json, friction_velocity)")
     undetermined = [name for name, entry in bench.fitted_values(result).items()
                     if not entry["determined"]]
     if undetermined:

@@ -63,14 +63,6 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
         "noise_std": {c: bench.noise_std(c) for c in result.channels},
         "noise_definition": "one register unit's uniform rounding error, unit / sqrt(12), SI",
         "surrogate": "simulated position and speed compared unquantised; stale samples left out",
-        "friction_velocity": {
-            "fitted_model": np.asarray(result.params.friction_velocity).tolist(),
-            "start": np.asarray(start.friction_velocity).tolist(), "unit": "rad/s",
-            "why": f"the fitted model's Coulomb tanh width is at least {bench.FIT_WIDTH} rad/s: "
-                   f"narrower, the 1 ms step's friction chatters on a joint friction holds and "
-                   f"its sensitivities grow without bound (studies.identification.bench); "
-                   f"static and viscous friction act in motion, where tanh is saturated at "
-                   f"either width"},
         "fitted": fitted,
         "held": held,
         "held_reason": f"relative std > {bench.MAX_RELATIVE_STD} (the log does not determine "
@@ -93,6 +85,10 @@ def summary(result: bench.BenchFit, log: bench.BenchLog, start, outputs: dict,
                        "data's scatter, not the model's bias (module doc of "
                        "studies.identification.bench)"},
         "segment_cycles": result.segment_cycles,
+        "tick_phase_s": result.tick_phase,
+        "tick_phase_why": "the servo's 1 ms ticks end at tick_phase_s + k ms on the loop's "
+                          "clock; a log does not record it, so the fit takes the phase whose "
+                          "replay leaves the least residual (studies.identification.bench)",
         "residual_rms_by_channel": {
             f"{model}, {replay}": _rms(out, log, result.channels)
             for (model, replay), out in outputs.items()},
@@ -147,7 +143,7 @@ def write_identify_bench_report(result: bench.BenchFit, log: bench.BenchLog, sta
     return the paths written."""
     out = Path(out)
     written = [bench_io.save_bench(result.params, out / "bench.toml")]
-    outputs = {(model, replay): bench.model_outputs(params, log, cycles)
+    outputs = {(model, replay): bench.model_outputs(params, log, cycles, result.tick_phase)
                for model, params in (("start", start), ("fitted", result.params))
                for replay, cycles in (("segments", result.segment_cycles), ("whole", None))}
     doc = summary(result, log, start, outputs, held_out, predicted_ise)

@@ -65,20 +65,25 @@ def identify(argv):
 
 @pytest.mark.slow
 def test_replay_at_the_true_parameters_reproduces_the_log(logs):
-    """The logged commands replayed at the log's timing through the true model give back the
-    measured positions and speeds to about their quantisation noise (RMS ~1 in noise units);
-    the seed model misses by several times more. (On the PID trajectory log: on the steps log
-    the true model's own speeds chatter where friction holds a joint, the reason the fitted
-    model's friction width is ``FIT_WIDTH``; see the module.)"""
-    log = ib.read_log(logs["held_out"])
-    rms = {}
-    for label, params in (("true", TRUE), ("seed", SEED)):
-        out = ib.model_outputs(params, log, ib.SEGMENT_CYCLES)
-        rms[label] = {c: float(np.sqrt(np.mean(((out[c] - getattr(log, c)) / ib.noise_std(c))
-                                               [1:] ** 2)))
-                      for c in ("position", "velocity")}
-    assert rms["true"]["position"] < 1.6 and rms["true"]["velocity"] < 1.6, rms
-    assert rms["seed"]["position"] > 3 * rms["true"]["position"], rms
+    """The logged commands replayed at the log's timing through the true model, at the best of
+    ``TICK_PHASES``, give back the measured positions and speeds to about their quantisation
+    noise on both logs (the replay and the emulator share ``bench_step`` and its friction; RMS
+    in noise units: position below 1.5, speed below 2, the rest of the speed's being the
+    segments' rounded starts); the seed model misses the positions by several times more."""
+    for name in ("train", "held_out"):
+        log = ib.read_log(logs[name])
+        rms = {}
+        for label, params in (("true", TRUE), ("seed", SEED)):
+            per_phase = []
+            for phase in ib.TICK_PHASES:
+                out = ib.model_outputs(params, log, ib.SEGMENT_CYCLES, phase)
+                per_phase.append({c: float(np.sqrt(np.mean(
+                    ((out[c] - getattr(log, c)) / ib.noise_std(c))[1:] ** 2)))
+                    for c in ("position", "velocity")})
+            rms[label] = min(per_phase, key=lambda r: r["position"] ** 2 + r["velocity"] ** 2)
+        print(name, rms)
+        assert rms["true"]["position"] < 1.5 and rms["true"]["velocity"] < 2.0, (name, rms)
+        assert rms["seed"]["position"] > 3 * rms["true"]["position"], (name, rms)
 
 
 @pytest.mark.slow
@@ -116,50 +121,24 @@ def synthetic_log(params, seconds=1.5):
 
 @pytest.mark.slow
 def test_fit_recovers_friction_and_compliance_from_a_short_steps_log():
-    """Recovery at a small size: 1.5 s of steps replayed through a known model (``TRUE`` at
-    the fit's friction width), rounded to the registers; static friction and compliance slope
-    fitted from the seed's (23 % and 50 % off, the rest known) come back within 10 % and the
-    fit ends near the rounding noise (RMS < 2 noise std). (Not their intervals: 3 segments
-    give the jackknife 2 degrees of freedom.) Slow: the replay's Jacobian compiles for
-    minutes on two loaded cores."""
-    truth = ib.fitting_model(TRUE, ib.FIT_WIDTH)
-    log = synthetic_log(truth)
-    start = bench_arm.updated(truth, static_friction=SEED.static_friction,
+    """Recovery at a small size: 1.5 s of steps replayed through a known model (``TRUE``) from
+    its start, rounded to the registers, and fitted the same way (one segment: the data's
+    only error is the rounding); static friction and compliance slope fitted from the seed's
+    (23 % and 50 % off, the rest known) come back within 5 % (measured: 1.7 %) and the fit
+    ends near the rounding noise (RMS < 2 noise std; measured 1.03). (Cut into the default
+    8-cycle segments, which start from the rounded measurements, the same fit leaves RMS 4.0
+    and static friction 2 at +21 %: with exact stick-slip a start half a count off can
+    decide whether a joint breaks away.) Slow: the replay and its Jacobian compile for about
+    a minute (``dynamics.chain``'s program for the arm)."""
+    log = synthetic_log(TRUE)
+    start = bench_arm.updated(TRUE, static_friction=SEED.static_friction,
                               compliance_slope=SEED.compliance_slope)
     result = ib.fit_bench(log, start, ("static_friction", "compliance_slope"),
-                          max_evaluations=30, log_progress=False)
+                          segment_cycles=None, max_evaluations=30, log_progress=False)
     assert result.held == () and result.fit.residual_rms < 2.0 < result.start_rms
-    errors = {name: entry["value"] / _value(truth, name) - 1.0
+    errors = {name: entry["value"] / _value(TRUE, name) - 1.0
               for name, entry in ib.fitted_values(result).items()}
-    assert max(abs(e) for e in errors.values()) < 0.10, errors
-
-
-@pytest.mark.slow
-def test_a_log_the_fitting_model_explains_gives_the_rotor_inertia_and_honest_intervals(logs):
-    """What the rotors' inertia needs (module doc): the steps log's commands and timing, its
-    measurements replaced by ``TRUE`` at the fit's friction width replayed from the log's
-    start and rounded to the registers (the model and the data share their friction). Every
-    default field fitted from the seed: the rotor inertias within 30 % of the truth (its ~1 ms
-    time constant seen as the slewing joints' lag), the other numbers within 6 %, the
-    residual within ``MODEL_ERROR_RMS`` (no model error), and the jackknife's 95 % intervals
-    cover at least 16 of the 19 truths (the emulator's own log: 13)."""
-    log = ib.read_log(logs["train"])
-    out = ib.model_outputs(ib.fitting_model(TRUE, ib.FIT_WIDTH), log)
-    log = log._replace(position=np.asarray(bench_arm.quantise_position(out["position"])),
-                       velocity=np.asarray(bench_arm.quantise_speed(out["velocity"])))
-    result = ib.fit_bench(log, SEED, ib.DEFAULT_FIT, log_progress=False)
-    assert result.held == ("link_mass[1]",) and not ib.model_error(result)
-    values = ib.fitted_values(result)
-    errors = {name: entry["value"] / _value(TRUE, name) - 1.0 for name, entry in values.items()}
-    covered = sum(e["interval"][0] <= _value(TRUE, n) <= e["interval"][1]
-                  for n, e in values.items())
-    print(f"residual RMS {result.fit.residual_rms:.3f}; covered {covered} of {len(values)}; "
-          + ", ".join(f"{n} {e:+.3f} (rel std {values[n]['relative_std']:.2f})"
-                      for n, e in errors.items()))
-    rotor = {n: e for n, e in errors.items() if n.startswith("rotor_inertia")}
-    assert max(abs(e) for e in rotor.values()) < 0.30, rotor
-    assert max(abs(e) for n, e in errors.items() if n not in rotor) < 0.06, errors
-    assert covered >= 16, covered
+    assert max(abs(e) for e in errors.values()) < 0.05, errors
 
 
 # -- the log reader --------------------------------------------------------------------------
@@ -200,6 +179,23 @@ def test_segment_blocks_follow_the_residual_order(log_copy):
     used = cycle >= 0
     np.testing.assert_array_equal(blocks[used], (cycle[used] - 1) // 4)
     assert np.unique(blocks).size == 3
+
+
+def test_the_tick_phase_moves_the_ticks_not_the_shapes(log_copy):
+    """A replay at another tick phase has the same array shapes (the fit tries phases on one
+    compiled program) and its samples and commands shifted by at most one tick; a phase
+    outside [0, 1 ms) is refused by name."""
+    log = ib.read_log(log_copy)
+    at = {phase: ib.make_replay(log, ("position",), 4, tick_phase=phase)
+          for phase in ib.TICK_PHASES}
+    base = at[0.0]
+    for phase, replay in at.items():
+        assert all(np.shape(a) == np.shape(b) for a, b in zip(replay, base)), phase
+        shift = np.asarray(replay.sample_tick) - np.asarray(base.sample_tick)
+        assert np.all(np.abs(shift) <= 1), phase
+    assert any(not np.array_equal(r.sample_tick, base.sample_tick) for r in at.values())
+    with pytest.raises(ValueError, match="tick_phase: must be in"):
+        ib.make_replay(log, ("position",), 4, tick_phase=1e-3)
 
 
 def _edit_csv(folder, edit):
@@ -292,15 +288,14 @@ def test_cli_round_trip_recovers_the_truth_and_predicts_the_held_out_ise(logs, t
     """Issue 20 item 2's proof. Every default field fitted from the seed through ``identify
     bench`` on the 6 s steps log of the emulated arm with the known, non-default ``TRUE``:
     the static and viscous friction, compliance slope of every joint and the masses of links
-    2-4 are within 10 % of the truth; link 1's mass (on joint 1's vertical axis: it moves
-    nothing) is held without an interval; the rotors' inertia is fitted as a nuisance and not
-    checked (it is not recovered: module doc of studies.identification.bench), rotor 2's
-    reported not determined; the fitted ``bench.toml`` loads and holds the reported numbers,
-    each inside its interval; the fit is flagged as model error (its residual RMS, ~2.4 noise
-    std, is the emulator's friction chatter no smooth model reproduces) and the jackknife's
-    95 % intervals cover at least 12 of the 19 truths (13 measured; Gauss-Newton's: 10); run
-    in the held-out PID loop on the Chapter 5 trajectory it predicts that run's ISE per joint
-    within 15 %."""
+    2-4 within 6 % of the truth (measured: 4.9 %); link 1's mass (on joint 1's vertical axis:
+    it moves nothing) held without an interval; every rotor inertia the log determines within
+    25 % (measured: rotors 1 and 4, +18 % and -2 %; rotors 2 and 3 not determined, relative std
+    ~0.4); the fitted ``bench.toml`` loads and holds the reported numbers, each inside its
+    interval; no model error (residual RMS below 1.5 noise std: the emulator and the fit
+    share the friction step; measured 1.31) and the jackknife's 95 % intervals cover at least
+    15 of the 19 truths (measured 17); run in the held-out PID loop on the Chapter 5
+    trajectory it predicts that run's ISE per joint within 5 % (measured: within 0.9 %)."""
     out = tmp_path / "out"
     assert identify(["--log", str(logs["train"]), "--held-out", str(logs["held_out"]),
                      "--out", str(out)]) == 0
@@ -309,23 +304,26 @@ def test_cli_round_trip_recovers_the_truth_and_predicts_the_held_out_ise(logs, t
     assert set(doc["fitted"]) == {f"{f}[{j}]" for f in ib.DEFAULT_FIT
                                   for j in (1, 2, 3, 4)} - {"link_mass[1]"}
     assert doc["residual_rms"]["fitted"] < doc["residual_rms"]["start"] / 5
-    assert doc["model_error"]["flagged"] and doc["covariance"]["segments"] == 12
+    assert not doc["model_error"]["flagged"] and doc["covariance"]["segments"] == 12
     fitted = bench_io.load_bench(out / "bench.toml")
-    errors, covered = {}, 0
+    errors, rotor, covered = {}, {}, 0
     for name, entry in doc["fitted"].items():
         assert _value(fitted, name) == entry["value"]
         low, high = entry["interval_95"]
         assert low < entry["value"] < high
         covered += low <= _value(TRUE, name) <= high
+        error = entry["value"] / _value(TRUE, name) - 1.0
         if not name.startswith("rotor_inertia"):
-            errors[name] = entry["value"] / _value(TRUE, name) - 1.0
-    undetermined = {name for name, entry in doc["fitted"].items() if not entry["determined"]}
-    assert "rotor_inertia[2]" in undetermined, undetermined
-    assert covered >= 12, covered
-    assert len(errors) == 15 and max(abs(e) for e in errors.values()) < 0.10, errors
+            errors[name] = error
+        elif entry["determined"]:
+            rotor[name] = error
+    print(f"covered {covered}; rotor {rotor}; others {errors}")
+    assert covered >= 15, covered
+    assert len(errors) == 15 and max(abs(e) for e in errors.values()) < 0.06, errors
+    assert len(rotor) >= 2 and max(abs(e) for e in rotor.values()) < 0.25, rotor
     for name, entry in doc["held"].items():
         assert _value(fitted, name) == entry["held_at"]
     ratio = np.asarray(doc["held_out"]["ise_predicted"]) / np.asarray(
         doc["held_out"]["ise_measured"])
-    assert np.all(np.abs(ratio - 1.0) < 0.15), ratio
+    assert np.all(np.abs(ratio - 1.0) < 0.05), ratio
     assert (out / "fit.png").is_file() == (importlib.util.find_spec("matplotlib") is not None)

@@ -8,7 +8,8 @@ and rate, each servo's start-up goal ``initial_positions`` and ``moving_speed``,
 
 Replay (output error, multiple shooting). The logged commands are replayed through
 ``bench_arm.bench_step`` in ticks of ``TICK_S`` = 1 ms (the AX-12A's control period, and the
-virtual servo's) on the loop's clock, with the cycle's timing as the loop makes it: in cycle
+virtual servo's) ending at ``tick_phase + k TICK_S`` on the loop's clock (``make_replay``),
+with the cycle's timing as the loop makes it: in cycle
 ``k`` the four READs go out one after another and take equal time, so joint ``j`` (0-based)
 is read at ``t_s + j cycle_s / 4`` and sees the state of the last tick ended by then; the
 SYNC_WRITE goes out when the READs are done, so cycle ``k``'s goals and torque limits drive
@@ -16,34 +17,33 @@ the ticks ending after ``t_s + cycle_s``. Before the first write the servos hold
 registers (goal = the start-up position, torque limit 1023, the moving speed read at
 start-up). The log is cut into segments of ``segment_cycles`` cycles (``SEGMENT_CYCLES`` by
 default; None: one segment, the whole log); each starts at the tick of its first cycle's
-start from that cycle's measured positions and speeds and predicts its next cycles. (The
-sensitivities of a free replay of stick-slip motion grow without bound over seconds; short
-segments keep the Jacobian meaningful.)
+start from that cycle's measured positions and speeds and predicts its next cycles.
+
+The tick phase. A log does not say where the servo's 1 ms control ticks lie on the loop's
+clock (the emulator's start where its first packet arrives; a real servo's anywhere), and
+where a joint's speed changes fast (entering its compliance slope after a step) a fraction
+of a millisecond moves the speed it reports by several noise std. So ``fit_bench`` fits at
+phase 0, replays the log at the fitted numbers at each phase of ``TICK_PHASES`` (0, 0.1, ...,
+0.9 ms; the replay's shapes do not change, so no new compilation), takes the one with the
+least residual and fits again there from the numbers so far.
 
 Residuals, each divided by its measurement's quantisation noise (``noise_std``: a uniform
 rounding error of one register unit has the standard deviation ``unit / sqrt(12)``): position
 (one count, 0.2933 deg), and with ``channels`` also speed (one 0.111 rpm unit) and load
 (1/1023 of full output). A sample whose READ failed (``stale``) is left out.
 
-Smooth surrogates: the simulated positions and speeds are compared unquantised (``measure``
-would round them, a step function of the parameters whose derivative is zero or undefined).
-The servo's dead band and punch stay as ``bench_step`` has them (piecewise linear in the
-parameters). The Coulomb friction ``f_s tanh(dq / v_s)`` is the one surrogate that changes the
-model: at the seed's ``v_s`` = 0.01 rad/s the 1 ms semi-implicit step (``bench_step``: the
-tanh linearised at the old speed) cannot hold a light joint still: the friction impulse
-``h f_s`` overshoots the joint's momentum and its speed flips sign every few ticks (on the
-emulated bench of tests/identify at the true parameters: joint 4 at +-0.2..0.4 rad/s while its
-position stands within a count), a limit cycle whose forward sensitivities grow e-fold about
-every 7 ticks (one Jacobian entry 1e19 within a 0.5 s segment of a steps log; measured with
-this module's ``residual_function`` and ``jax.jacfwd``). So the fitted model uses the width
-``FIT_WIDTH`` = 0.02 rad/s (the start's where that is wider): there the same Jacobian's largest
-entry is 1.1e3, and the steps log's replay at the true numbers but that width is closer to the
-log (weighted RMS 2.8) than the true model's own (9.9: its speeds chatter). The fit runs first
-on ``fitting_model(start, w)`` for each ``w`` of ``SURROGATE_WIDTHS`` (0.05 rad/s), then on
-``fitting_model(start, FIT_WIDTH)``, each stage from the previous one's solution; the fitted
-file keeps ``FIT_WIDTH``. Judge its ``static_friction`` and ``viscous_friction`` against the
-truth's: both act in motion, where tanh is saturated at either width; only creep below
-~0.05 rad/s differs.
+Derivatives: the simulated positions and speeds are compared unquantised (``measure`` would
+round them, a step function of the parameters whose derivative is zero or undefined): the one
+smooth surrogate. Everything else is ``bench_step`` as the emulator runs it: the servo's dead
+band and punch (piecewise linear in the parameters) and the arm's Coulomb friction, an implicit
+stick-slip step (``bench_arm.stick_slip_velocity``: a joint friction holds is exactly at rest,
+a sliding one feels exactly ``f_s``), differentiated as the linear solve of each substep's
+stick-slip pattern with the pattern held: the step's own derivative, exact wherever no
+substep's pattern changes (the replay is a continuous, piecewise smooth function of the
+parameters). (The explicit step it replaced, ``f_s tanh(dq / 0.01)`` linearised at the old
+speed, chattered on a held light joint, +-0.3 rad/s at a standstill, a limit cycle whose
+sensitivities grew e-fold every ~7 ticks; the fit then needed a wider tanh than the emulator's,
+and the rotor inertia, which set the chatter's amplitude, absorbed the mismatch: +1..+56 %.)
 
 Excitation: the loop's Chapter 5 trajectory is a slow quintic (the arm creeps at ~0.1 rad/s
 for its first seconds, held by friction); ``jaxuvms hardware --excitation steps``
@@ -61,8 +61,7 @@ nothing) are held at their start values and the rest fitted again from the solut
 until none is flagged; they are reported as held, without an interval.
 
 Uncertainty. The residuals are not white: each segment starts from rounded measurements (an
-error in the variables that every later cycle of the segment carries) and the fitted model's
-friction is a surrogate. So the covariance is the delete-one-segment jackknife
+error in the variables that every later cycle of the segment carries). So the covariance is the delete-one-segment jackknife
 (``fit.least_squares`` with ``blocks`` = ``segment_blocks``: segments are independent replays),
 intervals with t at (segments - 1) degrees of freedom (one segment, the whole log: the
 Gauss-Newton covariance, ``s`` from the residuals); a fitted number whose jackknife
@@ -71,36 +70,30 @@ file, not to be trusted). A fitted residual RMS above ``MODEL_ERROR_RMS`` noise 
 (``model_error``) says the model does not explain the log to its noise: then the errors are
 biases that the intervals, which measure the scatter between segments, do not cover.
 
-What a steps log determines (measured: ``jaxuvms identify bench --log STEPS --held-out PID``
-on 6 s of ``jaxuvms hardware --emulate --bench TRUTH --mode open --excitation steps``, TRUTH
-the non-default bench of tests/identify/test_identify_bench.py, PID 3 s of ``--mode pid`` on
-the Chapter 5 trajectory, fitted from the seed; tests/identify/test_identify_bench.py's round
-trip): the static friction (within 1 % of the truth), the compliance slope
-(1.5 %) and the viscous friction (6.4 %) of every joint, and the masses of links 2-4 (9.0 %),
-through the gravity torque at the poses the steps visit; the fitted model ran the held-out
-PID loop to within 8 % of its measured ISE per joint. Never link 1's mass (its centre of mass
-on joint 1's vertical axis: no torque, a zero column, held). Residual RMS 2.44 noise std:
-model error. The jackknife's 95 % intervals covered 13 of the 19 truths; the misses are
-biases (e.g. the compliance slope of joint 4, +1.5 % at a 0.3 % std).
+What a steps log determines (measured: the round trip of README, "Identification": ``jaxuvms
+identify bench --log STEPS --held-out PID`` on 6 s of ``jaxuvms hardware --emulate --bench
+TRUTH --mode open --excitation steps``, TRUTH the non-default bench of
+tests/identify/test_identify_bench.py, PID 3 s of ``--mode pid`` on the Chapter 5 trajectory,
+fitted from the seed; AMD EPYC Zen 3, 2 cores, load 10): the static friction (within 1.7 % of
+the truth), the compliance slope (0.9 %) and the viscous friction (4.9 %) of every joint,
+and the masses of links 2-4 (1.6 %), through the gravity torque at the poses the steps
+visit; the fitted model ran the held-out PID loop to within 0.9 % of its measured ISE per
+joint. Never link 1's mass (its centre of mass on joint 1's vertical axis: no torque, a zero
+column, held). The tick phase came out 0.3 ms (residual sum of squares 1835 against 2228 at
+phase 0); residual RMS 1.31 noise std (no model error); the jackknife's 95 % intervals covered
+17 of the 19 truths (missed: static friction and compliance slope of joint 3, -1.7 % and
+-0.9 % at 0.7 % and 0.3 % std).
 
-The rotors' reflected inertia, and where the bias comes from. The back-EMF damping
-(0.24 N m s/rad) makes a joint's mechanical time constant ``J / B`` about 1 ms against a
-62.5 ms cycle, yet the inertia is seen: a joint slewing at speed ``v`` lags a massless one by
-``(J / B) v`` (the truth's 2e-4 kg m^2: 0.8 ms, one count at the 6.2 rad/s no-load speed).
-On a log the fitted model itself generated (the steps log's commands replayed through TRUTH at
-``FIT_WIDTH`` from its start, rounded to the registers; the same fit:
-``test_a_log_the_fitting_model_explains_...``) the four rotor inertias came back -3..+25 %
-(rotor 2's jackknife relative std 0.42: not determined), the other numbers within 4.5 %,
-residual RMS 1.31, and the jackknife intervals covered 17 of 19. On the emulator's log they
-came out +1..+56 %, the others up to 9 % off: the emulator's own Coulomb step at 0.01 rad/s
-chatters on held joints (above), a motion no smooth model reproduces, and the rotor inertia,
-which sets that chatter's amplitude ``h f_s / J`` (``h`` the 1 ms step), is the number it pulls
-most. So the inertia is identifiable when the model and the data share their friction, not from
-the emulator's chattering log through the width surrogate; the fix is a step whose Coulomb
-friction cannot chatter (implicit in the new speed) in ``bench_arm``, shared by the
-emulator and the fit. Held at the seed's 0 (``--fit static_friction viscous_friction
-compliance_slope link_mass``, same logs) the others came out up to 27 % (viscous) and 34 %
-(link 2's mass) off: it must be fitted, as a nuisance.
+The rotors' reflected inertia. The back-EMF damping (0.24 N m s/rad) makes a joint's
+mechanical time constant ``J / B`` about 1 ms against a 62.5 ms cycle, yet the inertia is
+seen: a joint slewing at speed ``v`` lags a massless one by ``(J / B) v`` (the truth's
+2e-4 kg m^2: 0.8 ms, one count at the 6.2 rad/s no-load speed). In the round trip above the
+four rotor inertias came back +18, -14, -32 and -2 % (rotors 2 and 3 with jackknife relative
+std 0.40 and 0.38: reported not determined; 1 and 4 at 0.20 and 0.21), where with the
+explicit friction step in the emulator and a wider tanh in the fit they came back
++1..+56 %, biased by the chatter. Held at the seed's 0 the other numbers absorb it (last
+measured with that step: viscous friction up to 27 % off, link 2's mass 34 %): it must be
+fitted, as a nuisance at least.
 
 Held-out check (``predict_ise``): the fitted model runs the held-out log's loop
 (``hardware.loop.run_loop``: the same compensator, rate, duration and start) on the emulated
@@ -138,16 +131,15 @@ UNIT = {"position": bench_arm.RAD_PER_COUNT, "velocity": bench_arm.RAD_S_PER_SPE
         "load": 1.0 / bench_arm.MAGNITUDE_MAX}
 # Fields that may be fitted, and the start of those whose start value is 0 (log scale; the
 # rotor's 1e-4 kg m^2 is the order of the links' own inertia about joints 2-4, a start only).
-FITTABLE = ("static_friction", "viscous_friction", "friction_velocity", "compliance_slope",
-            "compliance_margin", "punch", "rotor_inertia", "link_mass", "speed_loop_gain")
+FITTABLE = ("static_friction", "viscous_friction", "compliance_slope", "compliance_margin",
+            "punch", "rotor_inertia", "link_mass", "speed_loop_gain")
 ZERO_START = {"static_friction": 0.01, "viscous_friction": 1e-3, "compliance_margin": 0.5,
               "punch": 1.0, "rotor_inertia": 1e-4, "speed_loop_gain": 1.0}
-# Fitted by default (module doc: rotor_inertia as a nuisance, biased by the surrogate).
+# Fitted by default (module doc).
 DEFAULT_FIT = ("static_friction", "viscous_friction", "compliance_slope", "rotor_inertia",
                "link_mass")
 SEGMENT_CYCLES = 8  # cycles per replayed segment (multiple shooting), by default
-SURROGATE_WIDTHS = (0.05,)  # rad/s, the Coulomb tanh widths of the fit's first stages
-FIT_WIDTH = 0.02  # rad/s, the fitted model's Coulomb tanh width at least (module doc)
+TICK_PHASES = tuple(k * 1e-4 for k in range(10))  # s, the tick phases fit_bench tries
 MAX_RELATIVE_STD = 0.25  # relative std above which a number is held (GN) or not determined
 MODEL_ERROR_RMS = 1.5  # noise units: a fitted residual RMS above it is model error (module doc)
 _UPPER = {"compliance_margin": 255.0, "compliance_slope": 254.0, "punch": 1023.0}
@@ -309,9 +301,13 @@ def read_times(log: BenchLog) -> np.ndarray:
 
 
 def make_replay(log: BenchLog, channels=("position", "velocity"), segment_cycles=None,
-                dtype=None) -> Replay:
+                dtype=None, tick_phase: float = 0.0) -> Replay:
     """The replay arrays of ``log`` for the residual channels ``channels`` (``CHANNELS``), in
-    segments of ``segment_cycles`` cycles (None: one segment, the whole log from its start)."""
+    segments of ``segment_cycles`` cycles (None: one segment, the whole log from its start),
+    the servo's 1 ms ticks ending at ``tick_phase + k TICK_S`` s on the loop's clock (``tick_phase``
+    in [0, TICK_S); module doc). The arrays' shapes do not depend on ``tick_phase``."""
+    if not 0.0 <= tick_phase < TICK_S:
+        raise ValueError(f"tick_phase: must be in [0, {TICK_S}) s, got {tick_phase}")
     unknown = [c for c in channels if c not in CHANNELS]
     if unknown or not channels:
         raise ValueError(f"channels: must be one or more of {', '.join(CHANNELS)}, "
@@ -328,11 +324,15 @@ def make_replay(log: BenchLog, channels=("position", "velocity"), segment_cycles
     firsts = np.arange(0, n - 1, length)  # each segment's first cycle
     cycles = firsts[:, None] + 1 + np.arange(length)[None, :]
     cycle = np.where(cycles < n, cycles, -1)
-    start_tick = np.floor(log.t[firsts] / TICK_S + 1e-9).astype(np.int64)
-    sample_abs = np.floor(reads[np.maximum(cycle, 0)] / TICK_S + 1e-9).astype(np.int64)
+    start_tick = np.floor((log.t[firsts] - tick_phase) / TICK_S + 1e-9).astype(np.int64)
+    sample_abs = np.floor((reads[np.maximum(cycle, 0)] - tick_phase) / TICK_S
+                          + 1e-9).astype(np.int64)
     sample_tick = np.where(cycle[..., None] >= 0, sample_abs - start_tick[:, None, None], 0)
-    n_ticks = int(sample_tick.max())
-    tick_end = (start_tick[:, None] + np.arange(n_ticks)[None, :] + 1) * TICK_S
+    # Ticks to simulate: a bound that holds at every phase (so the shapes do not change).
+    span = np.where(cycle[..., None] >= 0,
+                    reads[np.maximum(cycle, 0)] - log.t[firsts][:, None, None], 0.0)
+    n_ticks = int(np.floor(span.max() / TICK_S + 1e-9)) + 1
+    tick_end = (start_tick[:, None] + np.arange(n_ticks)[None, :] + 1) * TICK_S + tick_phase
     # A tick is driven by the writes made before it ends (row 0: none yet).
     command = np.searchsorted(writes, tick_end - 1e-12, side="left")
     goal = bench_arm.counts_to_rad(np.vstack([log.initial_counts, log.goal_counts]))
@@ -358,27 +358,32 @@ def segment_blocks(replay: Replay) -> np.ndarray:
                            (channels, segments, length, joints)).ravel()
 
 
-def simulate(params: BenchParams, replay: Replay):
+def simulate(params: BenchParams, replay: Replay, with_load: bool = True):
     """The replay (module doc): ``(q, dq, load)`` each (S, T + 1, 4), every segment at its
-    start and after each of its ticks (the load of the start is 0; load = the servo's duty)."""
+    start and after each of its ticks (the load of the start is 0; load = the servo's duty;
+    ``with_load`` False: ``load`` is None and not computed)."""
 
     def segment(q0, dq0, rows):
         def tick(state, row):
             servo = ServoInput(replay.goal[row], replay.torque_limit[row], replay.moving_speed)
             new = bench_arm.bench_step(params, state, servo, TICK_S)
+            if not with_load:
+                return new, (new.q, new.dq)
             duty = bench_arm.servo_duty(params, new, bench_arm.servo_registers(servo))
             return new, (new.q, new.dq, duty)
 
-        _, (q, dq, load) = jax.lax.scan(tick, BenchState(q0, dq0), rows)
+        _, path = jax.lax.scan(tick, BenchState(q0, dq0), rows)
         first = lambda x0, xs: jnp.concatenate([x0[None], xs])  # noqa: E731
-        return first(q0, q), first(dq0, dq), first(jnp.zeros_like(q0), load)
+        starts = (q0, dq0, jnp.zeros_like(q0))
+        return tuple(first(x0, xs) for x0, xs in zip(starts, path))
 
-    return jax.vmap(segment)(replay.q0, replay.dq0, replay.command)
+    out = jax.vmap(segment)(replay.q0, replay.dq0, replay.command)
+    return out if with_load else (*out, None)
 
 
 def sampled(params: BenchParams, replay: Replay, channels):
     """(channels, S, L, 4): the simulated channels at each READ (unquantised: the surrogate)."""
-    q, dq, load = simulate(params, replay)
+    q, dq, load = simulate(params, replay, with_load="load" in channels)
     series = {"position": q, "velocity": dq, "load": load}
     seg = jnp.arange(replay.q0.shape[0])[:, None, None]
     joint = jnp.arange(N_JOINTS)[None, None, :]
@@ -461,7 +466,8 @@ class BenchFit(NamedTuple):
     unknowns the log cannot determine (held at the start); ``start_rms`` the weighted residual
     RMS at the start of the first stage (noise units; the fitted one is
     ``fit.residual_rms``);
-    ``channels``; ``replay`` the log's segmented ``Replay``; ``segment_cycles``."""
+    ``channels``; ``replay`` the log's segmented ``Replay``; ``segment_cycles``;
+    ``tick_phase`` s, the servo ticks' phase the replay used (module doc)."""
 
     params: BenchParams
     fit: Fit
@@ -470,69 +476,81 @@ class BenchFit(NamedTuple):
     channels: tuple
     replay: Replay
     segment_cycles: int | None
+    tick_phase: float
 
 
 def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
               channels=("position", "velocity"), *, segment_cycles=SEGMENT_CYCLES,
               max_evaluations: int = 40, max_relative_std: float = MAX_RELATIVE_STD,
-              log_progress: bool = True) -> BenchFit:
+              tick_phase: float | None = None, log_progress: bool = True) -> BenchFit:
     """Fit ``fields`` of ``start`` to ``log`` (module doc); the rest held at ``start``.
 
-    The fit runs in stages (continuation, module doc): on ``fitting_model(start, width)`` for
-    each width of ``SURROGATE_WIDTHS`` and last for ``FIT_WIDTH``, each stage from the previous
-    one's solution, ``max_evaluations`` each. Unknowns the last stage flags as unidentifiable
-    are held at their start values and the others fitted again on the last stage's model from
-    their values so far, until none is flagged. ``params`` has the last stage's friction width.
+    Unknowns the fit flags as unidentifiable are held at their start values and the others
+    fitted again from their values so far, until none is flagged; ``max_evaluations`` each.
+    ``tick_phase`` None: the fit runs at phase 0, then the phase of ``TICK_PHASES`` whose
+    replay at the fitted numbers leaves the least residual is taken and, if not 0, the fit
+    runs again there from its numbers so far (module doc); a number: that phase only.
     """
     channels = tuple(channels)
-    replay = make_replay(log, channels, segment_cycles, start.link_mass.dtype)
+    dtype = start.link_mass.dtype
+    phase = 0.0 if tick_phase is None else float(tick_phase)
+    replay = make_replay(log, channels, segment_cycles, dtype, phase)
     items = unknowns(start, fields)
-    models = [fitting_model(start, width) for width in SURROGATE_WIDTHS + (FIT_WIDTH,)]
     # The jackknife needs two segments at least; one (the whole log) has Gauss-Newton's.
     blocks = segment_blocks(replay) if replay.q0.shape[0] > 1 else None
     held: list[str] = []
     start_cost: list[float] = []
     theta = np.zeros(len(items))  # the start file's values (ZERO_START for its zeros)
-    stages = list(enumerate(models, 1))
-    while True:
+
+    def run(items, theta, replay, label):
         lo, hi = bounds(items)
-        for stage, model in stages:
-            label = (f"identify bench: fit, stage {stage}/{len(models)}"
-                     + (f", {len(held)} held" if held else ""))
-            with progress.phase(label, total=max_evaluations, unit="evaluations",
-                                enabled=log_progress) as bar:
-                def seen(n, cost):
-                    if not start_cost:
-                        start_cost.append(cost)
-                    bar.update(1, f"cost {cost:.4g}")
+        with progress.phase(label, total=max_evaluations, unit="evaluations",
+                            enabled=log_progress) as bar:
+            def seen(n, cost):
+                if not start_cost:
+                    start_cost.append(cost)
+                bar.update(1, f"cost {cost:.4g}")
 
-                fit = least_squares(residual_function(items, channels), np.clip(theta, lo, hi),
-                                    names=[u.name for u in items], args=(model, replay),
-                                    lower=lo, upper=hi, scale=np.ones(len(items)),
-                                    max_evaluations=max_evaluations,
-                                    max_relative_std=max_relative_std, callback=seen,
-                                    blocks=blocks)
+            return least_squares(residual_function(items, channels), np.clip(theta, lo, hi),
+                                 names=[u.name for u in items], args=(start, replay),
+                                 lower=lo, upper=hi, scale=np.ones(len(items)),
+                                 max_evaluations=max_evaluations,
+                                 max_relative_std=max_relative_std, callback=seen,
+                                 blocks=blocks)
+
+    stages = ["fit"] + (["fit at the best tick phase"] if tick_phase is None else [])
+    for stage in stages:
+        if stage != "fit":  # choose the phase at the numbers so far (same shapes: no compile)
+            cost = {}
+            residual = jax.jit(residual_function(items, channels))  # the fit's program
+            for candidate in TICK_PHASES:
+                trial = make_replay(log, channels, segment_cycles, dtype, candidate)
+                r = np.asarray(residual(jnp.asarray(theta), start, trial))
+                cost[candidate] = float(r @ r)
+            best = min(cost, key=cost.get)
+            progress.note(f"identify bench: tick phase {best * 1e3:.1f} ms (residual "
+                          f"{cost[best]:.4g} against {cost[0.0]:.4g} at 0)",
+                          enabled=log_progress)
+            if best == phase:
+                break
+            phase, replay = best, make_replay(log, channels, segment_cycles, dtype, best)
+        while True:
+            label = f"identify bench: {stage}" + (f", {len(held)} held" if held else "")
+            fit = run(items, theta, replay, label)
             theta = fit.theta
-        if not fit.unidentifiable:
-            break
-        held += fit.unidentifiable
-        progress.note(f"identify bench: not determined by the log (relative std > "
-                      f"{max_relative_std}), held at the start values: "
-                      f"{', '.join(fit.unidentifiable)}", enabled=log_progress)
-        keep = [i for i, u in enumerate(items) if u.name not in fit.unidentifiable]
-        items, theta, stages = tuple(items[i] for i in keep), theta[keep], stages[-1:]
-        if not items:
-            raise LogError(log.source, f"the log determines none of {', '.join(fields)}")
-    params = bench_arm.validate(apply(models[-1], items, jnp.asarray(fit.theta)))
+            if not fit.unidentifiable:
+                break
+            held += fit.unidentifiable
+            progress.note(f"identify bench: not determined by the log (relative std > "
+                          f"{max_relative_std}), held at the start values: "
+                          f"{', '.join(fit.unidentifiable)}", enabled=log_progress)
+            keep = [i for i, u in enumerate(items) if u.name not in fit.unidentifiable]
+            items, theta = tuple(items[i] for i in keep), theta[keep]
+            if not items:
+                raise LogError(log.source, f"the log determines none of {', '.join(fields)}")
+    params = bench_arm.validate(apply(start, items, jnp.asarray(fit.theta)))
     return BenchFit(params, fit, tuple(held), math.sqrt(2.0 * start_cost[0] / fit.n_residuals),
-                    channels, replay, segment_cycles)
-
-
-def fitting_model(start: BenchParams, width: float) -> BenchParams:
-    """``start`` with the Coulomb friction's tanh width at least ``width`` rad/s (a smooth
-    surrogate stage of the fit; module doc)."""
-    return bench_arm.updated(start, friction_velocity=np.maximum(
-        np.asarray(start.friction_velocity), width))
+                    channels, replay, segment_cycles, phase)
 
 
 @jax.jit
@@ -540,12 +558,14 @@ def _sampled_all(params, replay):
     return sampled(params, replay, CHANNELS)
 
 
-def model_outputs(params: BenchParams, log: BenchLog, segment_cycles=None) -> dict:
+def model_outputs(params: BenchParams, log: BenchLog, segment_cycles=None,
+                  tick_phase: float = 0.0) -> dict:
     """Channel -> (n, 4) the model's channels at the READs of cycles 1..n-1 (row 0: the
     measured start) when ``log``'s commands are replayed in ``segment_cycles`` segments
-    (None: the whole log from its start), SI, unquantised; the load is the servo's duty."""
+    (None: the whole log from its start) at ``tick_phase`` (``make_replay``), SI,
+    unquantised; the load is the servo's duty."""
     replay = make_replay(log, CHANNELS if log.load is not None else CHANNELS[:2],
-                         segment_cycles, params.link_mass.dtype)
+                         segment_cycles, params.link_mass.dtype, tick_phase)
     out = np.asarray(_sampled_all(params, replay))
     cycle = np.asarray(replay.cycle)
     used = cycle >= 0
