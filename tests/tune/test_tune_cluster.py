@@ -2,7 +2,8 @@
 
 The training ensemble is sharded over the global mesh of every process's devices
 (``studies.cluster.member_sharding``); the reference is the one-process problem, built by the
-unchanged path (no sharding), in a process of its own started beside the cluster's:
+unchanged path (no sharding), in a process of its own (run before the cluster's, or, for the
+command, beside them):
 
 - ``-m slow`` (every process compiles the checkpointed closed loop's gradient, minutes of CPU
   each: too long for the default suite): 2 processes, NN on 16 members over 0.2 s (decimation
@@ -14,6 +15,9 @@ unchanged path (no sharding), in a process of its own started beside the cluster
   writes the one-process gains file, process 1 (given its own ``--out``) writes nothing, and
   a ``--resume`` on the shared folder with one iteration more completes to the one-process
   resumed gains;
+- ``-m slow``: in one process with 2 CPU devices (the partitioner's view of a 2-process
+  mesh), with the gains copied per member (``objective._member_costs``) every all-reduce of
+  the compiled gradient is in its entry computation, none inside a loop;
 - ``studies.cluster.Program``, on 2 processes and a one-all-reduce program: ``-m slow``, a
   process reaching it 40 s after the other ends a plain ``jax.jit`` by Gloo's 30 s and not a
   ``Program``; and a program compiled otherwise on one process is refused (``-m slow``
@@ -22,9 +26,9 @@ unchanged path (no sharding), in a process of its own started beside the cluster
   devices cannot share are refused before any work, and the memory check sizes a process's
   share of the members (in-process, nothing compiled).
 
-Each process is ``python -m tests.tune.test_tune_cluster N I PORT OUT MEMBERS`` (``worker``)
-or ``... program N I PORT OUT DELAY KIND`` (``program_worker``), with a deadline, killed in a
-``finally``."""
+Each process is ``python -m tests.tune.test_tune_cluster N I PORT OUT MEMBERS`` (``worker``),
+``... program N I PORT OUT DELAY KIND`` (``program_worker``) or ``... collectives OUT``
+(``collectives_worker``), with a deadline, killed in a ``finally``."""
 
 import sys
 import time
@@ -39,7 +43,11 @@ from tests.cluster_helpers import cluster_options, finish, free_port, kill, star
 env = cluster_helpers.env  # the children's environment (a module-scoped fixture)
 
 ROOT = Path(__file__).resolve().parents[2]
-DEADLINE = 1800  # s for one cluster run: compiles dominate, 15 min did not do at load 15
+# s for each part of a run (the reference, the cluster): compiles dominate. 1800 s for all
+# processes at once is what ended the 1 024-member, 4-process run in session 13 at load
+# 25-136 (started 21:03, "process 0 ended without a Python error" at 21:34: this deadline's
+# kill, the others then ended by JAX; docs/cluster.md)
+DEADLINE = 3600
 SMALL = {"controller": "NN", "held_out_members": 2, "duration": 0.2, "decimation": 10}
 RTOL = 1e-12
 CORNER_RTOL = 1e-11  # the gradient at the defaults, on the penalty's corner (assert_close)
@@ -86,21 +94,27 @@ def worker(argv):
 
 
 def run_workers(tmp_path, env, members, n):
-    """The one-process reference and an ``n``-process cluster, all at once; their saved
-    arrays (reference, [process 0, ...])."""
-    port = free_port()
+    """The one-process reference, then the ``n``-process cluster, each within ``DEADLINE``;
+    their saved arrays (reference, [process 0, ...]). One after the other, so that the
+    cluster's processes, which compile the same programs at once, do not share the cores with
+    the reference's compile as well."""
     env = {**env, "PYTHONPATH": str(ROOT)}
-    jobs = [(1, 0, tmp_path / "single")] + [(n, i, tmp_path / "cluster") for i in range(n)]
-    procs = []
-    try:
-        for k, (size, i, out) in enumerate(jobs):
-            procs.append(start([str(size), str(i), str(port), str(out), str(members)],
-                               tmp_path / f"w{k}.log", env, module="tests.tune.test_tune_cluster"))
-        codes = finish(procs, time.monotonic() + DEADLINE)
-    finally:
-        kill(procs)
-    logs = "\n".join((tmp_path / f"w{k}.log").read_text() for k in range(len(jobs)))
-    assert codes == [0] * len(jobs), logs
+
+    def run(name, size):
+        port = free_port()
+        logs = [tmp_path / f"{name}{i}.log" for i in range(size)]
+        procs = []
+        try:
+            procs = [start([str(size), str(i), str(port), str(tmp_path / name), str(members)],
+                           log, env, module="tests.tune.test_tune_cluster")
+                     for i, log in enumerate(logs)]
+            codes = finish(procs, time.monotonic() + DEADLINE)
+        finally:
+            kill(procs)
+        assert codes == [0] * size, "\n".join(log.read_text() for log in logs)
+
+    run("single", 1)
+    run("cluster", n)
 
     def load(path):
         with np.load(path) as z:
@@ -122,7 +136,8 @@ def assert_close(cluster, single):
         assert err <= rtol * np.linalg.norm(np.ravel(single[k])), (k, err, single[k])
 
 
-@pytest.mark.slow  # 3 processes compiling the checkpointed gradient: 25.6 min at load 13-16
+@pytest.mark.slow  # each process compiles the checkpointed gradient: [16-2] 25.6 min at load
+# 13-16 (the reference beside the cluster), [1024-4] 22.5 min at load 9-16 (after it)
 @pytest.mark.parametrize("members, n", [(16, 2), (1024, 4)])
 def test_loss_and_gradient_on_a_cluster_equal_one_process(tmp_path, env, members, n):
     single, cluster = run_workers(tmp_path, env, members, n)
@@ -261,7 +276,7 @@ def assert_same_gains(a, b):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-10)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # 29.3 min at load 2-15
 def test_tune_command_on_two_processes(tmp_path, env):
     """2 Adam iterations: the cluster's gains file equals the one-process one and process 1,
     given a folder of its own, writes nothing there; then ``--resume --iterations 3`` on one
@@ -367,8 +382,76 @@ def test_a_program_waits_for_a_process_compiling_over_gloo_s_30_s(tmp_path, env)
     assert [float(s) for s in sums] == [56.0, 56.0]
 
 
+# ------------------------------------------------------------------ the gradient's collectives
+
+def all_reduces(hlo: str) -> dict:
+    """The number of all-reduce instructions in each computation of an HLO module's text
+    (the entry computation's name starts with ``ENTRY``)."""
+    where, computation = {}, None
+    for line in hlo.splitlines():
+        if line[:1].strip() and line.rstrip().endswith("{"):
+            computation = line.split("(")[0].strip()
+        if "all-reduce(" in line or "all-reduce-start(" in line:
+            where[computation] = where.get(computation, 0) + 1
+    return where
+
+
+def collectives_worker(argv):
+    """One process with 2 CPU devices (``XLA_FLAGS``; the partitioner sees the mesh it sees on
+    a 2-process cluster): ``SMALL``'s problem on 4 members sharded over both and its compiled
+    gradient as tune runs it; saves its all-reduces per computation (JSON) to ``OUT.npz``."""
+    out = argv[0]
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import json
+
+    import jax.numpy as jnp
+
+    from jaxuvms.studies.cluster import member_sharding
+    from jaxuvms.studies.tuning.config import TuneConfig
+    from jaxuvms.studies.tuning.evaluation import tuning_ensembles
+    from jaxuvms.studies.tuning.objective import compiled_functions, make_problem
+    from jaxuvms.studies.tuning.space import z_from_params
+
+    assert jax.device_count() == 2, jax.devices()
+    config = TuneConfig(members=4, **SMALL).validate()
+    sharding = member_sharding()
+    _, train, _ = tuning_ensembles(config.members, config.held_out_members, sharding=sharding)
+    problem = make_problem(config, train, jnp.float64, sharding=sharding, barrier_timeout=None)
+    _, grad = compiled_functions(problem)
+    grad.compile(jnp.asarray(z_from_params(problem.space, problem.base)))
+    np.savez(out, all_reduces=json.dumps(all_reduces(grad.program.compiled.as_text())))
+
+
+@pytest.mark.slow  # one compile of the checkpointed gradient
+def test_the_gradient_on_a_sharded_ensemble_all_reduces_once(tmp_path, env):
+    """With the gains copied per member (``objective._member_costs``) every all-reduce of the
+    compiled gradient on a sharded ensemble is in its entry computation, after the loops, none
+    inside one (where it would run at every step, a Gloo round trip each on a CPU cluster;
+    docs/cluster.md, "Tuning on a cluster"). Passed in 7.3 min at load 9-12. Its values: the
+    cluster tests above."""
+    import json
+
+    env = {**env, "PYTHONPATH": str(ROOT),
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    procs = []
+    try:
+        procs = [start(["collectives", str(tmp_path / "hlo.npz")], tmp_path / "c.log", env,
+                       module="tests.tune.test_tune_cluster")]
+        codes = finish(procs, time.monotonic() + DEADLINE)
+    finally:
+        kill(procs)
+    assert codes == [0], (tmp_path / "c.log").read_text()
+    with np.load(tmp_path / "hlo.npz") as z:
+        where = json.loads(str(z["all_reduces"]))
+    assert where and all(c.startswith("ENTRY") for c in where), where
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "program":
         program_worker(sys.argv[2:])
+    elif sys.argv[1] == "collectives":
+        collectives_worker(sys.argv[2:])
     else:
         worker(sys.argv[1:])

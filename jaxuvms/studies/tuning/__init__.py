@@ -132,7 +132,10 @@ of every process's devices, each process drawing only its own rows
 (``jax.make_array_from_process_local_data``; a member's draw depends only on its index, so the
 rows are those of the one-process ensemble); the gains ``z`` enter the compiled loss and
 gradient replicated, and the ensemble's mean (and CVaR's sort, the effort ratios) become
-collectives that the partitioner inserts: no communication is written here. The loss, aux
+collectives that the partitioner inserts: no communication is written here. Inside the loss
+the gains are copied to every member, the copies sharded as the members
+(``objective._member_costs``), so that the gradient's sum over the members is one
+all-reduce after the rollouts, not one per step of their reverse pass. The loss, aux
 and gradient come back replicated, as arrays of each process, so Adam, L-BFGS, the polish and
 CMA-ES run unchanged and identically on every process; only process 0 writes the state files
 (``state.save_state``) and the run's files (``jaxuvms.cli.tune``), and ``--resume`` reads them

@@ -41,13 +41,30 @@ class Problem(NamedTuple):
     barrier_timeout: float = DEFAULT_BARRIER_TIMEOUT  # s, a cluster's wait at a program
 
 
-def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation):
+def _member_costs(controller, task, params, problem_parts, n_steps, dt, decimation,
+                  sharding=None):
     """Per member: the task's weighted total ISE (extrapolated if frozen), RMS effort (9,),
-    diverged."""
+    diverged.
+
+    ``sharding`` (a cluster's member sharding, ``studies.cluster.member_sharding``): the gains
+    are first copied to every member, the copies sharded as the members, so that each member's
+    cotangent of the gains stays on its device and their sum, the copies' transpose, is one
+    all-reduce after the rollouts: every all-reduce of the compiled gradient is in its entry
+    computation (``tests/tune/test_tune_cluster.py``). With the gains replicated, the
+    partitioner is free to reduce their cotangent inside the reverse pass's loop, once per
+    step, each a Gloo round trip on CPU (``docs/cluster.md``, "Tuning on a cluster")."""
     nominal, plant, state0, contact = problem_parts
-    res = jax.vmap(lambda p, s: task.run(controller, params, nominal, p, s, n_steps, dt,
-                                         contact_params=contact, decimation=decimation,
-                                         checkpoint=True))(plant, state0)
+
+    def run(prm, p, s):
+        return task.run(controller, prm, nominal, p, s, n_steps, dt, contact_params=contact,
+                        decimation=decimation, checkpoint=True)
+    if sharding is None:
+        res = jax.vmap(lambda p, s: run(params, p, s))(plant, state0)
+    else:
+        n = jax.tree_util.tree_leaves(state0)[0].shape[0]
+        copies = jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(
+            jnp.broadcast_to(x, (n, *jnp.shape(x))), sharding), params)
+        res = jax.vmap(run)(copies, plant, state0)
     n_valid = jnp.maximum(res.diverged_step, 1).astype(res.metrics.ise.dtype)
     ise = task.total_ise(res.metrics.ise) * (n_steps / n_valid)
     return ise, res.metrics.rms_effort, res.diverged
@@ -87,7 +104,7 @@ def objective(problem: Problem, z, controller=None, margin=None):
     ise, effort, diverged = _member_costs(controller, problem.task, params,
                                           (problem.nominal, problem.plant, problem.state0,
                                            problem.contact),
-                                          cfg.n_steps, dt, cfg.decimation)
+                                          cfg.n_steps, dt, cfg.decimation, problem.sharding)
     ise_loss = ensemble_loss(ise, diverged, cfg.cvar, problem.ref_loss)
     ratio = jnp.mean(effort, axis=0) / jnp.asarray(problem.ref_effort, z.dtype)
     penalty = effort_penalty(ratio, cfg, margin)
