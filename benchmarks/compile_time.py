@@ -14,11 +14,14 @@ persistent cache), on the joint task of Sec. 3.4.2 with SPEC section 7's mismatc
      XLA's passes (``compile().as_text()``), XLA's temp memory (``memory_analysis()``), at two
      horizons; and the run time of the gradient over the forward's at each horizon (interleaved
      rounds, ``harness.interleaved``), so one sees whether the ratio and the memory stay flat
-     in the horizon.
+     in the horizon. At the first horizon, on request, the same gradient not checkpointed
+     (``--plain-gradient``) and checkpointed per sample only (``--sample-gradient``,
+     ``checkpoint="sample"``), timed in the same rounds.
 
     python benchmarks/compile_time.py [--controllers DL NN] [--paths fast generic]
         [--batches 1 64] [--horizons 500 2000] [--decimation 50] [--rounds 3] [--no-plant]
-        [--plain-gradient] [--xla-option NAME=VALUE ...] [--compare-with DIR] [--out FILE]
+        [--plain-gradient] [--sample-gradient] [--xla-option NAME=VALUE ...]
+        [--compare-with DIR] [--out FILE]
 
 ``--compare-with DIR`` times only the forward loops (first horizon), this checkout against the
 ``jaxuvms`` package in DIR (e.g. ``git worktree add /tmp/base <rev>``), each in its own worker
@@ -153,12 +156,15 @@ def measure_loop(res, args, controller, path, batch):
             raise SystemExit(f"{controller.name} {path} B={batch}: non-finite ISE {check}")
         calls = {"forward": lambda: jax.block_until_ready(fwd(params, plants)),
                  "gradient": lambda: jax.block_until_ready(grad(params, plants))}
-        plain_rec = None
-        if args.plain_gradient and n_steps == args.horizons[0]:
-            plain, plain_rec = staged(lambda g, pl: gradient(g, pl, False), params, plants,
-                                      options=args.options)
-            calls["gradient_not_checkpointed"] = lambda: jax.block_until_ready(
-                plain(params, plants))
+        variants = {}  # the gradient otherwise checkpointed, at the first horizon
+        if n_steps == args.horizons[0]:
+            variants = {name: mode for name, mode, asked in (
+                ("not_checkpointed", False, args.plain_gradient),
+                ("sample_checkpointed", "sample", args.sample_gradient)) if asked}
+        for name, mode in variants.items():
+            exe, variants[name] = staged(lambda g, pl, m=mode: gradient(g, pl, m), params,
+                                         plants, options=args.options)
+            calls[f"gradient_{name}"] = lambda e=exe: jax.block_until_ready(e(params, plants))
         timing = harness.interleaved(calls, rounds=args.rounds)
         per = batch * n_steps
         h = {"n_steps": n_steps, "forward": fwd_rec, "gradient": grad_rec, "timing": timing,
@@ -167,13 +173,13 @@ def measure_loop(res, args, controller, path, batch):
              "gradient_over_forward": timing["median_s"]["gradient"]
              / timing["median_s"]["forward"],
              "loadavg": list(os.getloadavg())}
-        if plain_rec is not None:
-            h["gradient_not_checkpointed"] = plain_rec
-            h["not_checkpointed_over_forward"] = (timing["median_s"]["gradient_not_checkpointed"]
-                                                  / timing["median_s"]["forward"])
-            print(f"  not checkpointed: XLA {plain_rec['compile_s']:.2f} s, temp "
-                  f"{plain_rec['temp_bytes'] / 2**20:.2f} MiB, "
-                  f"{h['not_checkpointed_over_forward']:.2f}x the forward", flush=True)
+        for name, variant in variants.items():
+            h[f"gradient_{name}"] = variant
+            h[f"{name}_over_forward"] = (timing["median_s"][f"gradient_{name}"]
+                                         / timing["median_s"]["forward"])
+            print(f"  gradient {name.replace('_', ' ')}: trace {variant['trace_s']:.2f} s, XLA "
+                  f"{variant['compile_s']:.2f} s, temp {variant['temp_bytes'] / 2**20:.2f} MiB, "
+                  f"{h[f'{name}_over_forward']:.2f}x the forward", flush=True)
         rec["horizons"].append(h)
         res.save()
         print(f"{controller.name:3s} {path:7s} B={batch:3d} T={n_steps:5d}: forward "
@@ -269,6 +275,9 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--plain-gradient", action="store_true",
                     help="also the gradient without checkpointing, at the first horizon")
+    ap.add_argument("--sample-gradient", action="store_true",
+                    help="also the gradient checkpointed per sample only (checkpoint='sample'), "
+                         "at the first horizon")
     ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone programs")
     ap.add_argument("--xla-option", action="append", default=[], metavar="NAME=VALUE",
                     help="an XLA compiler option for every program measured (repeatable)")
