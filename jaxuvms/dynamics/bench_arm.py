@@ -235,14 +235,15 @@ def bench_params(
 
     The static friction default is the text's estimate (80, 80, 100, 100 counts = 0.117, 0.117,
     0.147, 0.147 N m, Sec. 5.5.3) taken as the plant's. ``friction_velocity`` 0.01 rad/s (the
-    controllers' smoothing width) is about one speed unit. No viscous friction beyond the back EMF and no rotor inertia are
-    given in the text (both 0).
+    controllers' smoothing width) is about one speed unit. No viscous friction beyond the back
+    EMF and no rotor inertia are given in the text (both 0).
     """
     dt = float_dtype(dtype)
     f = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)  # noqa: E731
     return validate(BenchParams(
         link_mass=f(link_mass), link_length=f(link_length), link_com=f(link_com),
-        link_inertia=f(link_inertia), rotor_inertia=f(rotor_inertia), gravity=f(gravity), zero_offset=f(zero_offset),
+        link_inertia=f(link_inertia), rotor_inertia=f(rotor_inertia), gravity=f(gravity),
+        zero_offset=f(zero_offset),
         static_friction=f(static_friction), friction_velocity=f(friction_velocity),
         viscous_friction=f(viscous_friction), stall_torque=f(stall_torque),
         no_load_speed=f(no_load_speed), compliance_margin=f(compliance_margin),
@@ -501,6 +502,12 @@ def back_emf_damping(params: BenchParams):
     return params.stall_torque / params.no_load_speed
 
 
+def _matvec(a, v):
+    """``a @ v`` for a small matrix as a sum of elementwise products (fused by XLA:CPU; a dot
+    kernel each costs more than the product)."""
+    return jnp.sum(a * v[..., None, :], axis=-1)
+
+
 def _soft_threshold(r, bound):
     """``sign(r) max(|r| - bound, 0)``: the velocity-level Coulomb law of one joint."""
     return jnp.sign(r) * jnp.maximum(jnp.abs(r) - bound, 0.0)
@@ -514,7 +521,7 @@ def _gauss_seidel(a, b, bound, sweeps):
 
     def sweep(_, v):
         for i in range(n):
-            r = b[i] - a[i] @ v + a[i, i] * v[i]
+            r = b[i] - jnp.sum(a[i] * v) + a[i, i] * v[i]
             v = v.at[i].set(_soft_threshold(r, bound[i]) / a[i, i])
         return v
 
@@ -547,12 +554,12 @@ def stick_slip_velocity(a, b, bound, sweeps=STICK_SLIP_SWEEPS):
     both = free[:, None] & free[None, :]
     exact = jnp.linalg.solve(jnp.where(both, a, jnp.eye(b.shape[-1], dtype=a.dtype)),
                              jnp.where(free, b - bound * direction, 0.0))
-    impulse = b - a @ exact
+    impulse = b - _matvec(a, exact)
     slack = 1e-9 * jax.lax.stop_gradient(bound + jnp.abs(b))
     consistent = jnp.all(jnp.where(free, direction * exact > 0.0,
                                    jnp.abs(impulse) <= bound + slack))
     v = jnp.where(consistent, exact, exact + jax.lax.stop_gradient(settled - exact))
-    return v, b - a @ v
+    return v, b - _matvec(a, v)
 
 
 def _substep(params: BenchParams, model: Model, state: BenchState, servo_input: ServoInput, h):
@@ -564,7 +571,8 @@ def _substep(params: BenchParams, model: Model, state: BenchState, servo_input: 
     m, bias = chain.mass_matrix_and_bias(model, q, dq)  # M, C dq + G of (5.1), one pass
     m = m + jnp.diag(params.rotor_inertia)  # the rotors' reflected inertia on M's diagonal
     # (5.1) at dq+: (M + h B) dq+ = M dq + h (tau_drive - C dq - G) - h f_coulomb.
-    dq_next, _ = stick_slip_velocity(m + h * jnp.diag(damping), m @ dq + h * (drive - bias),
+    dq_next, _ = stick_slip_velocity(m + h * jnp.diag(damping),
+                                     _matvec(m, dq) + h * (drive - bias),
                                      h * params.static_friction)
     return BenchState(q + h * dq_next, dq_next)
 

@@ -112,9 +112,10 @@ def test_derivative_is_the_linear_solve_of_the_pattern(problems):
 
 # --- the arm ----------------------------------------------------------------------------------
 
-TRUTH = ba.updated(ba.seed_bench(), static_friction=np.asarray(ba.seed_bench().static_friction) * 1.3,
+SEED = ba.seed_bench()
+TRUTH = ba.updated(SEED, static_friction=np.asarray(SEED.static_friction) * 1.3,
                    rotor_inertia=(2e-4,) * 4, viscous_friction=(0.02, 0.03, 0.02, 0.01),
-                   compliance_slope=(64.0,) * 4)
+                   compliance_slope=(64.0,) * 4)  # tests/identify's truth
 
 
 @jax.jit

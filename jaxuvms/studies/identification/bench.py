@@ -61,10 +61,11 @@ nothing) are held at their start values and the rest fitted again from the solut
 until none is flagged; they are reported as held, without an interval.
 
 Uncertainty. The residuals are not white: each segment starts from rounded measurements (an
-error in the variables that every later cycle of the segment carries). So the covariance is the delete-one-segment jackknife
-(``fit.least_squares`` with ``blocks`` = ``segment_blocks``: segments are independent replays),
-intervals with t at (segments - 1) degrees of freedom (one segment, the whole log: the
-Gauss-Newton covariance, ``s`` from the residuals); a fitted number whose jackknife
+error in the variables that every later cycle of the segment carries). So the covariance is
+the delete-one-segment jackknife (``fit.least_squares`` with ``blocks`` =
+``segment_blocks``: segments are independent replays), intervals with t at (segments - 1)
+degrees of freedom (one segment, the whole log: the Gauss-Newton covariance, ``s`` from the
+residuals); a fitted number whose jackknife
 relative std exceeds ``MAX_RELATIVE_STD`` is reported *not determined* (fitted, kept in the
 file, not to be trusted). A fitted residual RMS above ``MODEL_ERROR_RMS`` noise std
 (``model_error``) says the model does not explain the log to its noise: then the errors are
