@@ -48,6 +48,13 @@ both). Served to ``jaxuvms hardware --port <pty> --mode nn --duration 20``: real
 served the same way: real-time factor 0.97 / 1.00, worst lateness 7.1 / 5.0 s, all but 9 / 5
 ticks late, and the loop stopped at start-up (its reads timed out). Compiling the tick:
 19.5 / 16.7 s (start-up with the compilation cache warm: 7.4 s in the first run).
+With the implicit Coulomb friction step (``bench_arm.stick_slip_velocity``), 2026-12-18,
+``python benchmarks/emulator_realtime.py --no-before --rounds 5`` at load average 3: a tick
+costs 269 us one call a tick, 50 us in a call of 10, 21 us in a call of 100 (medians; best
+258, 43, 20); served to the same 20 s nn loop: real-time factor 5.5, 320 of 320 cycles,
+13 of 24384 ticks more than 20 ms late (worst 23 ms), compiling the tick 5.4 s. A run at load
+13-14 (other jobs) fell behind: 8471 of 23747 ticks late (worst 277 ms), and the loop stopped
+after 200 of 320 cycles on read timeouts.
 
 What remains: (1) a client that flushes its output before each write (pyserial
 ``reset_output_buffer``, ``tcflush(TCOFLUSH)``; ``--client flush``) loses packets the kernel
