@@ -382,9 +382,10 @@ def test_present_load_of_a_joint_held_horizontal_is_its_gravity_torque(block_pla
 
 
 @needs_pty
-def test_static_friction_carries_part_of_the_load_while_the_joint_creeps(block_plant):
-    """With the seed's Coulomb friction (80 counts on joint 2) the sag creeps: the servo's
-    load on joint 2 is between gravity less static friction and gravity."""
+def test_static_friction_carries_part_of_the_load_once_the_joint_sticks(block_plant):
+    """With the seed's Coulomb friction (80 counts on joint 2) the joint sags, then sticks
+    (the implicit friction step): the servo's load on joint 2 is between gravity less static
+    friction and gravity."""
     plant = block_plant(HORIZONTAL)
     _, held, _ = _serve_and_hold(plant, 0.5)
     gravity = _gravity_units(plant)[1]
