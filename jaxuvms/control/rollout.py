@@ -137,8 +137,9 @@ def closed_loop(controller: Controller, ctrl_params, nominal, plant,
 
     ``controller`` (a ``Controller``), ``reference`` (``reference(k, dt) -> Reference``),
     ``n_steps``, ``decimation``, ``checkpoint`` (one of ``CHECKPOINTS``: the module docstring),
-    ``method``, ``output``, ``contact`` and ``error`` are static. Differentiable in ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and
-    ``contact_params``; vmap it over any of them.
+    ``method``, ``output``, ``contact`` and ``error`` are static. Differentiable in
+    ``ctrl_params``, ``nominal``, ``plant``, ``state0`` and ``contact_params``; vmap it over any
+    of them.
 
     Checked when traced, each failure a ``ValueError`` naming the argument: ``n_steps`` and
     ``decimation`` integers >= 1 with ``n_steps`` a multiple of ``decimation``; ``state0.zeta``
