@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Closed-loop throughput and gradient cost of jaxuvms.control.closed_loop on this machine.
 
-    python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--profile]
-                                     [--generic-only [--model NAME|FILE]] [--out FILE.json]
+    python benchmarks/closed_loop.py [--quick] [--yardstick-only] [--rounds R] [--chunk N ...]
+                                     [--profile] [--generic-only [--model NAME|FILE]] [--out FILE.json]
 
 In one process:
   1. Forward closed loop (hydrodynamic plant with current + controller with its mismatched
@@ -26,7 +26,8 @@ In one process:
      Python threads running half the batch each (what ``run_sweep(workers=2)`` does with
      chunks), against MuJoCo's batched rollout of the same 2048 members on 1 and 2 threads,
      each timed once per round (--rounds, default 7); medians, bests, and in how many rounds
-     DL on two threads beat MuJoCo on two.
+     DL on two threads beat MuJoCo on two. With ``--chunk N``, DL also on 1 and 2 threads in
+     consecutive calls of N members each (one call's intermediates then stay in cache).
   6. With --profile only: where the DL loop's time goes (``profile_stages``), kernel time per
      part (plant, nominal model, controller and rollout) and per stage of the fast path, from
      an XLA trace of one run at B = 1024 (20 steps).
@@ -209,44 +210,55 @@ def measure_forward(controller, dtype_name, batch, n_steps):
             "load_average": os.getloadavg()}
 
 
-def _split_runner(controller, dtype_name, batch, n_steps, threads):
+def _split_runner(controller, dtype_name, batch, n_steps, threads, chunk=None):
     """A callable running the forward closed loop on ``batch`` members: one call on the whole
     batch (``threads == 1``) or the batch split into ``threads`` equal parts run at once from
-    that many Python threads (XLA releases the GIL while it executes), and its compile time."""
+    that many Python threads (XLA releases the GIL while it executes), and its compile time.
+    With ``chunk``, each thread runs its part as consecutive calls on ``chunk`` members (what
+    ``run_sweep(workers=..., chunk=...)`` does), so one call's intermediates stay in cache."""
     dtype = jnp.dtype(dtype_name)
     params = controller.default_params(dtype)
     plants = _plants(batch, dtype)
     nominal = nominal_model(scenario_plant("default", dtype))
     state0 = State(joint_task_initial_zeta(dtype), jnp.zeros(9, dtype))
     size = batch // threads
-    parts = [jax.tree_util.tree_map(lambda a, i=i: a[i * size:(i + 1) * size], plants)
-             for i in range(threads)]
+    chunk = chunk or size
+    if size % chunk:
+        raise ValueError(f"chunk: expected a divisor of the {size} members a thread runs, "
+                         f"got {chunk}")
+
+    def piece(i):
+        return jax.tree_util.tree_map(lambda a: a[i * chunk:(i + 1) * chunk], plants)
+    parts = [[piece(t * size // chunk + i) for i in range(size // chunk)]
+             for t in range(threads)]
     start = time.perf_counter()
-    compiled = _forward_fn(controller, n_steps).lower(params, nominal, parts[0], state0).compile()
+    compiled = _forward_fn(controller, n_steps).lower(params, nominal, parts[0][0],
+                                                      state0).compile()
     compile_s = time.perf_counter() - start
+
+    def run_part(part):
+        return [jax.block_until_ready(compiled(params, nominal, p, state0)) for p in part]
     if threads == 1:
-        return (lambda: jax.block_until_ready(compiled(params, nominal, parts[0], state0))), \
-            compile_s
+        return (lambda: run_part(parts[0])), compile_s
     pool = ThreadPoolExecutor(threads)
 
     def run():
-        futures = [pool.submit(lambda p: jax.block_until_ready(compiled(params, nominal, p,
-                                                                        state0)), part)
-                   for part in parts]
-        return [f.result() for f in futures]
+        return [f.result() for f in [pool.submit(run_part, part) for part in parts]]
     return run, compile_s
 
 
-def measure_yardstick(batch=2048, n_steps=200, rounds=7):
+def measure_yardstick(batch=2048, n_steps=200, rounds=7, chunks=()):
     """The issue's "must" in interleaved rounds: DL float64 closed loop (one call; two threads
-    on half the batch each) and MuJoCo's batched rollout (1 and 2 threads) on ``batch``
-    members, each timed once per round, so that a change of machine load hits all alike."""
+    on half the batch each; with ``chunks``, also on 1 and 2 threads in calls of each chunk
+    size) and MuJoCo's batched rollout (1 and 2 threads) on ``batch`` members, each timed once
+    per round, so that a change of machine load hits all alike."""
     contenders = {}
     compile_s = {}
     for threads in (1, 2):
-        run, compile_s[f"dl_{threads}_thread"] = _split_runner(DL, "float64", batch, n_steps,
-                                                              threads)
-        contenders[f"dl_{threads}_thread"] = (run, batch * n_steps)
+        for chunk in (None, *chunks):
+            name = f"dl_{threads}_thread" + (f"_chunk_{chunk}" if chunk else "")
+            run, compile_s[name] = _split_runner(DL, "float64", batch, n_steps, threads, chunk)
+            contenders[name] = (run, batch * n_steps)
     mujoco = _mujoco_batched(batch, n_steps)
     if mujoco is not None:
         for threads in (1, 2):
@@ -499,6 +511,8 @@ def main(argv=None):
     ap.add_argument("--yardstick-only", action="store_true",
                     help="only the interleaved rounds of DL against MuJoCo (item 5)")
     ap.add_argument("--rounds", type=int, default=7, help="rounds of the yardstick (item 5)")
+    ap.add_argument("--chunk", type=int, nargs="+", default=[], metavar="N",
+                    help="the yardstick's DL also in calls of N members per thread")
     ap.add_argument("--profile", action="store_true",
                     help="only the kernel time per part and stage of the DL loop (item 6)")
     ap.add_argument("--generic-only", action="store_true",
@@ -520,7 +534,8 @@ def main(argv=None):
     print("[machine]", harness.describe(results["machine"]), flush=True)
 
     def yardstick_rounds():
-        results.add("yardstick_rounds", measure_yardstick(rounds=args.rounds))
+        results.add("yardstick_rounds", measure_yardstick(rounds=args.rounds,
+                                                          chunks=args.chunk))
         r = results["yardstick_rounds"]
         print("[yardstick rounds] median us/member-step", r["median_us"], "best",
               r["best_us"], "DL 2 threads / MuJoCo 2 threads",
