@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from jaxuvms.studies.identification.fit import least_squares, marginal
+from jaxuvms.studies.identification.fit import compiled, least_squares, marginal
 
 
 def _design(rng, m=30):
@@ -72,6 +72,31 @@ def test_nonlinear_decay_recovered_exactly_within_bounds():
                         lower=[0.0, 0.0], upper=[10.0, 10.0])
     np.testing.assert_allclose(fit.theta, [2.5, 1.3], rtol=1e-8)
     assert fit.converged and fit.residual_rms < 1e-8
+
+
+def test_residual_and_jacobian_are_one_program_traced_once():
+    """``compiled`` gives the residual and the analytic Jacobian of ``a exp(-k t) - y``
+    (columns ``exp(-k t)`` and ``-a t exp(-k t)``) from one program: the residual is traced
+    once for both, and once only for two fits of the same shapes (other data), which both
+    recover their truths."""
+    traces = []
+
+    def residual(theta, t, y):
+        traces.append(1)  # runs once per trace (a new trace: a new compilation)
+        return theta[0] * jnp.exp(-theta[1] * t) - y
+
+    t = jnp.linspace(0.0, 3.0, 40)
+    program = compiled(residual)
+    assert program is compiled(residual, None)
+    r, J = program(np.array([2.0, 0.5]), t, jnp.zeros(40))
+    np.testing.assert_allclose(r, 2.0 * np.exp(-0.5 * t), rtol=1e-14)
+    np.testing.assert_allclose(J, np.stack([np.exp(-0.5 * t), -2.0 * t * np.exp(-0.5 * t)], 1),
+                               rtol=1e-14)
+    for a, k in ((2.5, 1.3), (0.7, 0.4)):
+        fit = least_squares(residual, [1.0, 0.2], names=["a", "k"], args=(t, a * jnp.exp(-k * t)),
+                            lower=[0.0, 0.0], upper=[10.0, 10.0])
+        np.testing.assert_allclose(fit.theta, [a, k], rtol=1e-8)
+    assert len(traces) == 1
 
 
 def test_zero_and_parallel_columns_are_unidentifiable(rng):

@@ -6,9 +6,11 @@ scale: the covariance below rescales by the residual's own variance either way).
 
 - Solve: ``scipy.optimize.least_squares``, trust-region reflective (``"trf"``) so that box
   bounds hold at every iterate, with the Jacobian ``dr/dtheta`` by forward-mode AD
-  (``jax.jacfwd``, jitted once with the residual); the variables scaled by the Jacobian's
-  column norms (``x_scale="jac"``), so parameters of different units (kg, N s/m, m/s) are
-  treated alike.
+  (``jax.jacfwd``); residual and Jacobian are one jitted program (``compiled``: the residual
+  is ``jacfwd``'s primal pass), compiled once, evaluated once per point (SciPy asks for the
+  residual and the Jacobian of an accepted point separately: the pair is kept); the
+  variables scaled by the Jacobian's column norms (``x_scale="jac"``), so parameters of
+  different units (kg, N s/m, m/s) are treated alike.
 - Covariance (Gauss-Newton, e.g. Seber & Wild (1989), *Nonlinear Regression*, Sec. 2.1):
   ``cov = s^2 (J^T J)^-1`` at the solution, ``s^2 = |r|^2 / (m - p)``; standard deviations its
   diagonal's square roots; intervals ``theta +- t_{(1 + level)/2, m - p} std`` with the
@@ -126,10 +128,12 @@ def least_squares(
 
     ``residual``: a JAX function ``(p,) -> (m,)`` of weighted residuals (traceable: it is jitted
     and differentiated with ``jax.jacfwd``), called as ``residual(theta, *args)``: pass the data
-    as ``args`` (arrays, pytrees) rather than closing over them, and one compiled residual and
-    Jacobian serve every fit of the same function and shapes. ``jacobian``: optionally a JAX
-    function ``(theta, *args) -> (m, p)`` equal to ``jax.jacfwd(residual)`` but cheaper (one
-    that differentiates independent blocks separately); the default is ``jax.jacfwd``.
+    as ``args`` (arrays, pytrees) rather than closing over them, and one compiled program
+    (``compiled``) serves every fit of the same function and shapes. ``jacobian``: optionally a
+    JAX function ``(theta, *args) -> (m, p)`` equal to ``jax.jacfwd(residual)`` but cheaper (one
+    that differentiates independent blocks separately); the default is ``jax.jacfwd``. Every
+    residual evaluation computes the Jacobian too (one program: the solver's rejected trial
+    points cost a Jacobian each, an accepted one none more).
     ``names``: p distinct parameter names. ``lower``,
     ``upper``: scalars or (p,) (default unbounded), ``lower < upper``; ``theta0`` must lie within
     (on a bound is allowed: the solver starts just inside).
@@ -166,18 +170,27 @@ def least_squares(
     if not np.all(np.isfinite(scale) & (scale > 0)):
         raise ValueError("scale: must be finite and > 0 for every parameter")
 
-    fun_jax, jac_jax = _compiled(residual, jacobian)
+    program = compiled(residual, jacobian)
     count = [0]
+    last = {}  # the last point's (theta bytes, r, J)
+
+    def evaluate(theta):
+        theta = np.asarray(theta, dtype=float)
+        if last.get("theta") != theta.tobytes():
+            r, J = program(theta, *args)
+            last.update(theta=theta.tobytes(), r=np.asarray(r, dtype=float),
+                        J=np.asarray(J, dtype=float))
+        return last["r"].copy(), last["J"].copy()  # SciPy's own to modify
 
     def fun(theta):
-        r = np.asarray(fun_jax(theta, *args), dtype=float)
+        r = evaluate(theta)[0]
         count[0] += 1
         if callback is not None:
             callback(count[0], 0.5 * float(r @ r) if np.all(np.isfinite(r)) else np.inf)
         return r
 
-    def jac(theta):
-        return np.asarray(jac_jax(theta, *args), dtype=float)
+    def jac(theta, *_):
+        return evaluate(theta)[1]
 
     r0 = fun(theta0)
     if r0.ndim != 1:
@@ -207,11 +220,27 @@ def least_squares(
     )
 
 
+def compiled(residual: Callable, jacobian: Callable | None = None) -> Callable:
+    """One jitted program ``(theta, *args) -> (r, J)`` per function: the residual and its
+    Jacobian, by ``jax.jacfwd`` with the residual as its auxiliary output (the primal pass of
+    the pushforward is the residual itself: one compilation, one pass), or, with
+    ``jacobian``, the two side by side in one program. The same object for the same
+    functions, so a second caller compiles nothing."""
+    return _program(residual, jacobian)
+
+
 @functools.lru_cache(maxsize=32)
-def _compiled(residual, jacobian=None):
-    """The jitted residual and its jitted Jacobian (forward-mode AD unless ``jacobian`` is
-    given), one pair per function."""
-    return jax.jit(residual), jax.jit(jax.jacfwd(residual) if jacobian is None else jacobian)
+def _program(residual, jacobian):
+    """``compiled``'s program, cached on both arguments (given by position or not)."""
+    if jacobian is not None:
+        return jax.jit(lambda theta, *args: (residual(theta, *args), jacobian(theta, *args)))
+
+    def twice(theta, *args):
+        r = residual(theta, *args)
+        return r, r
+
+    pushforward = jax.jacfwd(twice, has_aux=True)
+    return jax.jit(lambda theta, *args: pushforward(theta, *args)[::-1])
 
 
 def marginal(fit: Fit, names) -> Fit:
