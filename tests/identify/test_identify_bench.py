@@ -7,7 +7,8 @@ its measurements to the quantisation noise, the seed's do not). The log reader a
 bench`` refuse bad input naming it (default suite, on a log written in the loop's format);
 the tests that run the emulated loop (the replay, the CLI round trip with every default field
 fitted) are marked slow: the emulated arm's and the replay's compilations take tens of
-seconds on two cores.
+seconds on two cores. The recovery at a small size (a synthetic steps log made by the fit's
+own replay program, fitted back) runs by default: one compilation.
 """
 
 import argparse
@@ -97,44 +98,51 @@ def test_segments_cover_every_cycle_once(logs):
     np.testing.assert_array_equal(np.asarray(replay.q0), log.position[0:log.t.size - 1:5])
 
 
-def synthetic_log(params, seconds=1.5):
-    """A log in ``BenchLog`` form of the open loop on the steps excitation at 16 Hz, its
-    measurements the replay's own (from the start, one segment) through ``params``, rounded
-    to the servo's registers: the fit's machinery on data it can explain exactly."""
-    from jaxuvms.hardware.loop import step_reference
-
-    n = int(seconds * RATE_HZ)
-    ref = step_reference(n, RATE_HZ, np.float64)
-    start = np.asarray(bench_reference(0, RATE_HZ).position)
-    zeros = np.zeros((n, 4))
-    log = ib.BenchLog(
-        t=np.arange(n) / RATE_HZ, cycle=np.full(n, 6.88e-3), position=zeros + start,
-        velocity=zeros, load=None, goal_counts=np.asarray(bench_arm.rad_to_counts(ref.position)),
-        torque_counts=zeros + 1023, stale=zeros > 0, reference=ref.position,
-        initial_counts=np.asarray(bench_arm.rad_to_counts(start)), moving_speed=np.zeros(4),
-        mode="open", rate_hz=RATE_HZ, duration_s=seconds, ise=np.zeros(4),
-        return_delay=np.full(4, 250.0), excitation="steps", source="synthetic")
-    out = ib.model_outputs(params, log)
-    return log._replace(position=np.asarray(bench_arm.quantise_position(out["position"])),
-                        velocity=np.asarray(bench_arm.quantise_speed(out["velocity"])))
+FIELDS = ("static_friction", "compliance_slope")
 
 
-@pytest.mark.slow
-def test_fit_recovers_friction_and_compliance_from_a_short_steps_log():
-    """Recovery at a small size: 1.5 s of steps replayed through a known model (``TRUE``) from
-    its start, rounded to the registers, and fitted the same way (one segment: the data's
-    only error is the rounding); static friction and compliance slope fitted from the seed's
-    (23 % and 50 % off, the rest known) come back within 5 % (measured: 1.7 %) and the fit
-    ends near the rounding noise (RMS < 2 noise std; measured 1.03). (Cut into the default
-    8-cycle segments, which start from the rounded measurements, the same fit leaves RMS 4.0
-    and static friction 2 at +21 %: with exact stick-slip a start half a count off can
-    decide whether a joint breaks away.) Slow: the replay and its Jacobian compile for about
-    a minute (``dynamics.chain``'s program for the arm)."""
-    log = synthetic_log(TRUE)
+@pytest.fixture(scope="module")
+def short_log():
+    """1.5 s of the steps excitation replayed through ``TRUE`` (``ib.synthetic_log``: one
+    segment from the start, rounded to the registers), by the program the fit of ``FIELDS``
+    compiles: the module's one compilation of the replay."""
+    return ib.synthetic_log(TRUE, 1.5, FIELDS)
+
+
+def test_synthetic_log_is_the_open_loop_on_steps_rounded_to_the_registers(short_log):
+    """The synthetic log has the emulated loop's timing (its cycle reads as 1.02 ms of USB
+    latency, near the 1 ms of ``record``'s logs), and measurements on the registers' grid
+    that move (the arm follows the steps)."""
+    log = short_log
+    assert log.t.size == 24 and log.mode == "open" and log.excitation == "steps"
+    assert ib.usb_latency(log) == pytest.approx(1.02e-3, abs=1e-5)
+    counts = log.position / bench_arm.RAD_PER_COUNT
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    assert np.ptp(log.position, axis=0).min() > 0.1  # rad: every joint moved
+    with pytest.raises(ValueError, match="seconds: must give at least 8 cycles"):
+        ib.synthetic_log(TRUE, 0.25, FIELDS)
+
+
+def test_fit_recovers_friction_and_compliance_from_a_short_steps_log(short_log):
+    """Recovery at a small size (issue 20: in the default suite): 1.5 s of steps replayed
+    through a known model (``TRUE``: static friction 1.3x the seed's, compliance slope 64,
+    viscous friction, rotor inertia and link masses non-default) from its start, rounded to
+    the registers, and fitted the same way (one segment: the data's only error is the
+    rounding); static friction and compliance slope fitted from the seed's (23 % and 50 %
+    off, the rest known) come back within 5 % (measured: 1.7 %) and the fit ends near the
+    rounding noise (RMS < 2 noise std; measured 1.03). (Cut into the default 8-cycle
+    segments, which start from the rounded measurements, the same fit leaves RMS 4.0 and
+    static friction 2 at +21 %: with exact stick-slip a start half a count off can decide
+    whether a joint breaks away.) One compilation of the replay and its Jacobian (the
+    fixture's; ``fit.compiled``) serves the log and the fit; the fit stops at 12 evaluations
+    (SciPy's tolerances are not met on rounded data). Measured with the fixture: 26.3 s
+    (23.6 s making the log, nearly all XLA compile; 2.7 s the fit), ``taskset -c 1 pytest
+    tests/identify/test_identify_bench.py --durations=6`` on the AMD EPYC Zen 3 (AVX2 + FMA,
+    2 cores), load 1.9 (the other core busy)."""
     start = bench_arm.updated(TRUE, static_friction=SEED.static_friction,
                               compliance_slope=SEED.compliance_slope)
-    result = ib.fit_bench(log, start, ("static_friction", "compliance_slope"),
-                          segment_cycles=None, max_evaluations=30, log_progress=False)
+    result = ib.fit_bench(short_log, start, FIELDS, segment_cycles=None, max_evaluations=12,
+                          tick_phase=0.0, log_progress=False)
     assert result.held == () and result.fit.residual_rms < 2.0 < result.start_rms
     errors = {name: entry["value"] / _value(TRUE, name) - 1.0
               for name, entry in ib.fitted_values(result).items()}

@@ -117,12 +117,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxuvms.control.bench import bench_reference
 from jaxuvms.dynamics import bench_arm
 from jaxuvms.dynamics.bench_arm import N_JOINTS, BenchParams, BenchState, ServoInput
 from jaxuvms.hardware import loop as hw_loop
 from jaxuvms.hardware.arm_plant import emulated_arm_bus
 from jaxuvms.studies import progress
-from jaxuvms.studies.identification.fit import Fit, least_squares
+from jaxuvms.studies.identification.fit import Fit, compiled, least_squares
 
 TICK_S = 1e-3  # s, the replay's step (the AX-12A's control period)
 MIN_CYCLES = 8  # a log with fewer rows is refused
@@ -437,22 +438,38 @@ def bounds(items) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def apply(start: BenchParams, items, theta) -> BenchParams:
-    """``start`` with the unknowns ``items`` at ``theta`` (traceable)."""
+def apply(start: BenchParams, items, theta, reference=None) -> BenchParams:
+    """``start`` with the unknowns ``items`` (``Unknown``, or ``(field, joint)`` pairs with
+    ``reference`` given) at ``theta``: ``x = reference exp(theta)``, ``reference`` (p,) (default
+    the items' own) (traceable, ``reference`` too)."""
+    reference = references(start, items) if reference is None else reference
     fields = {}
-    for i, u in enumerate(items):
-        base = fields.get(u.field, getattr(start, u.field))
-        fields[u.field] = base.at[u.joint].set(u.reference * jnp.exp(theta[i]))
+    for i, (field, joint, *_) in enumerate(items):
+        base = fields.get(field, getattr(start, field))
+        fields[field] = base.at[joint].set(reference[i] * jnp.exp(theta[i]))
     return start.replace(**fields)
 
 
-@functools.lru_cache(maxsize=None)
-def residual_function(items: tuple, channels: tuple):
-    """The weighted residual ``r(theta, start, replay)`` (one function per unknowns and
-    channels, so ``fit.least_squares`` compiles it once for every log of the same shape)."""
+def places(items) -> tuple:
+    """The ``(field, joint)`` of each unknown: what ``residual_function`` is keyed on."""
+    return tuple((u.field, u.joint) for u in items)
 
-    def residual(theta, start, replay):
-        simulated = sampled(apply(start, items, theta), replay, channels)
+
+def references(start: BenchParams, items):
+    """(p,) the unknowns' references, an array of ``start``'s dtype (``residual_function``'s
+    argument)."""
+    return jnp.asarray([u.reference for u in items], start.link_mass.dtype)
+
+
+@functools.lru_cache(maxsize=None)
+def residual_function(where: tuple, channels: tuple):
+    """The weighted residual ``r(theta, reference, start, replay)`` of the unknowns at
+    ``where`` (``places``) with their references as an argument (one function per places and
+    channels, so ``fit.least_squares`` compiles it once for every start and every log of the
+    same shape; ``synthetic_log`` runs the same program)."""
+
+    def residual(theta, reference, start, replay):
+        simulated = sampled(apply(start, where, theta, reference), replay, channels)
         return ((simulated - replay.measured) * replay.weight).ravel()
 
     return residual
@@ -512,8 +529,9 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
                     start_cost.append(cost)
                 bar.update(1, f"cost {cost:.4g}")
 
-            return least_squares(residual_function(items, channels), np.clip(theta, lo, hi),
-                                 names=[u.name for u in items], args=(start, replay),
+            return least_squares(residual_function(places(items), channels),
+                                 np.clip(theta, lo, hi), names=[u.name for u in items],
+                                 args=(references(start, items), start, replay),
                                  lower=lo, upper=hi, scale=np.ones(len(items)),
                                  max_evaluations=max_evaluations,
                                  max_relative_std=max_relative_std, callback=seen,
@@ -523,10 +541,10 @@ def fit_bench(log: BenchLog, start: BenchParams, fields=DEFAULT_FIT,
     for stage in stages:
         if stage != "fit":  # choose the phase at the numbers so far (same shapes: no compile)
             cost = {}
-            residual = jax.jit(residual_function(items, channels))  # the fit's program
+            program = compiled(residual_function(places(items), channels))  # the fit's
             for candidate in TICK_PHASES:
                 trial = make_replay(log, channels, segment_cycles, dtype, candidate)
-                r = np.asarray(residual(jnp.asarray(theta), start, trial))
+                r = np.asarray(program(theta, references(start, items), start, trial)[0])
                 cost[candidate] = float(r @ r)
             best = min(cost, key=cost.get)
             progress.note(f"identify bench: tick phase {best * 1e3:.1f} ms (residual "
@@ -579,6 +597,52 @@ def model_outputs(params: BenchParams, log: BenchLog, segment_cycles=None,
         values[cycle[used]] = out[i][used]
         result[c] = values
     return result
+
+
+def synthetic_log(truth: BenchParams, seconds: float, fields=DEFAULT_FIT,
+                  channels=("position", "velocity"), *, rate_hz: float = 16.0,
+                  cycle_s: float = 6.88e-3) -> BenchLog:
+    """A ``BenchLog`` of the open loop on the steps excitation (``hardware.loop.step_reference``,
+    from the Chapter 5 start, torque limit 1023, no moving speed; ``seconds`` at ``rate_hz``,
+    each cycle ``cycle_s`` long: by default 6.88 ms, in which ``usb_latency`` reads
+    1.02 ms at Return Delay Time 250) whose measurements are the replay's through ``truth`` (one segment from the
+    start, at tick phase 0), rounded to the servo's registers; no load. The replay is the
+    program that fits ``fields`` on ``channels`` from one segment (``residual_function`` at
+    the references of ``truth``), so ``fit_bench(log, start, fields, channels,
+    segment_cycles=None, tick_phase=0.0)`` on it compiles nothing more: a round trip on data
+    the model explains exactly but for the rounding."""
+    n = round(seconds * rate_hz)
+    if n < MIN_CYCLES:
+        raise ValueError(f"seconds: must give at least {MIN_CYCLES} cycles at {rate_hz} Hz, "
+                         f"got {seconds}")
+    dtype = truth.link_mass.dtype
+    ref = hw_loop.step_reference(n, rate_hz, np.float64)
+    start = np.asarray(bench_reference(0, rate_hz).position, dtype=float)
+    zeros = np.zeros((n, N_JOINTS))
+    log = BenchLog(
+        t=np.arange(n) / rate_hz, cycle=np.full(n, cycle_s), position=zeros + start,
+        velocity=zeros, load=None, goal_counts=np.asarray(bench_arm.rad_to_counts(ref.position)),
+        torque_counts=zeros + hw_loop.TORQUE_LIMIT_MAX, stale=zeros > 0,
+        reference=ref.position, initial_counts=np.asarray(bench_arm.rad_to_counts(start)),
+        moving_speed=np.zeros(N_JOINTS), mode="open", rate_hz=float(rate_hz),
+        duration_s=n / rate_hz, ise=np.zeros(N_JOINTS), return_delay=np.full(N_JOINTS, 250.0),
+        excitation="steps", source="synthetic")
+    channels = tuple(channels)
+    replay = make_replay(log, channels, None, dtype)  # refuses a channel but position, speed
+    replay = replay._replace(measured=jnp.zeros_like(replay.measured),
+                             weight=jnp.ones_like(replay.weight))
+    items = unknowns(truth, fields)
+    program = compiled(residual_function(places(items), channels))
+    simulated = np.asarray(program(np.zeros(len(items)), references(truth, items), truth,
+                                   replay)[0]).reshape(replay.measured.shape)
+    cycle = np.asarray(replay.cycle)[0]
+    rounding = {"position": bench_arm.quantise_position, "velocity": bench_arm.quantise_speed}
+    series = {}
+    for i, c in enumerate(channels):
+        values = np.array(getattr(log, c), dtype=float)
+        values[cycle] = simulated[i, 0]
+        series[c] = np.asarray(rounding[c](values))
+    return log._replace(**series)
 
 
 def fitted_values(bench_fit: BenchFit) -> dict:
