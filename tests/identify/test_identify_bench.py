@@ -136,9 +136,10 @@ def test_fit_recovers_friction_and_compliance_from_a_short_steps_log(short_log):
     whether a joint breaks away.) One compilation of the replay and its Jacobian (the
     fixture's; ``fit.compiled``) serves the log and the fit; the fit stops at 12 evaluations
     (SciPy's tolerances are not met on rounded data). Measured with the fixture: 26.3 s
-    (23.6 s making the log, nearly all XLA compile; 2.7 s the fit), ``taskset -c 1 pytest
-    tests/identify/test_identify_bench.py --durations=6`` on the AMD EPYC Zen 3 (AVX2 + FMA,
-    2 cores), load 1.9 (the other core busy)."""
+    (23.6 s making the log, nearly all XLA compile; 2.7 s the fit) and, in a second run,
+    37.0 s (33.5 + 3.5), ``taskset -c 1 pytest tests/identify/test_identify_bench.py
+    --durations=6`` on the AMD EPYC Zen 3 (AVX2 + FMA, 2 cores), load 1.9-2.0 (the other
+    core busy with another job)."""
     start = bench_arm.updated(TRUE, static_friction=SEED.static_friction,
                               compliance_slope=SEED.compliance_slope)
     result = ib.fit_bench(short_log, start, FIELDS, segment_cycles=None, max_evaluations=12,
