@@ -3,8 +3,10 @@ devices and chunk size.
 
 For each device count (a child process per count, ``XLA_FLAGS=--xla_force_host_platform_
 device_count=N`` set before JAX starts) the sweep of the joint task under ``default_spec()``
-runs ``members`` members as one chunk, twice: the first call includes the compile, the
-second is timed end to end (host sampling, transfer, closed loop, results back). At the largest
+runs ``members`` members as one chunk, twice, each timed end to end (host sampling, transfer,
+closed loop, results back; ``run_sweep`` traces and compiles its chunk program on every call,
+so both include that) and, where there is more than one chunk, after its first chunk (the
+sweep's own ``member_steps_per_s_after_first_chunk``: its steady state). At the largest
 member count the smaller chunk sizes are timed as well (their functions are already compiled),
 with each ``--workers`` count (chunks run at once on that many host threads).
 Every record carries the load average at that moment: the machine is shared. The JSON (--out)
@@ -48,10 +50,15 @@ def child(args) -> None:
         t0 = time.perf_counter()
         res = run_sweep(config, spec, progress=False, workers=workers)
         wall = time.perf_counter() - t0
+        # run_sweep traces and compiles its chunk program on every call (the first chunk runs
+        # alone): the chunks after the first are its steady state
+        after = res["timing"]["per_controller"][args.controller][
+            "member_steps_per_s_after_first_chunk"]
         return {"devices": args.child, "members": members, "chunk": chunk, "workers": workers,
                 "n_steps": config.n_steps, "wall_s": wall,
                 "member_steps_per_s": members * config.n_steps / wall,
                 "us_per_member_step": wall / (members * config.n_steps) * 1e6,
+                "us_per_member_step_after_first_chunk": None if after is None else 1e6 / after,
                 "diverged": int(res["members"][args.controller]["diverged"].sum()),
                 "load_before": load0, "load_after": os.getloadavg()[0]}
 
@@ -105,7 +112,8 @@ def main():
             print(f"devices {rec['devices']} members {rec['members']:5d} chunk {rec['chunk']:5d} "
                   f"workers {rec['workers']}: "
                   f"{rec['us_per_member_step']:7.2f} us/member-step "
-                  f"({rec['member_steps_per_s']:.3g} member-steps/s), load "
+                  f"({rec['member_steps_per_s']:.3g} member-steps/s; after the first chunk "
+                  f"{rec['us_per_member_step_after_first_chunk'] or float('nan'):.2f}), load "
                   f"{rec['load_before']:.1f}-{rec['load_after']:.1f}", flush=True)
         if proc.wait():
             raise SystemExit(f"child with {n} devices failed ({proc.returncode})")
