@@ -7,8 +7,10 @@ model_task``; a model without an arm is refused for triangle and force, a usage 
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import functools
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -38,6 +40,35 @@ from jaxuvms.studies.uncertainty import (
     default_model_spec,
     default_spec,
 )
+
+
+_workers_count = number(1, MAX_WORKERS, integer=True)
+
+
+def _workers(text: str):
+    """``--workers``: ``auto`` or an integer in [1, MAX_WORKERS]."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return _workers_count(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (or 'auto')") from None
+
+
+def resolved_workers(workers) -> int:
+    """``--workers``' number: ``auto`` is one thread per CPU core this process may use (its
+    affinity mask: a Slurm or ``taskset`` allocation, not the machine's count), at most
+    MAX_WORKERS, on the CPU backend, and 1 on an accelerator. Two chunk threads on two cores
+    ran the default sweep's chunks (64 members) 2.3x faster than one (benchmarks/README.md,
+    "Chunks on two threads"). Called after the cluster join: it starts JAX's backend."""
+    if workers != "auto":
+        return workers
+    import jax
+
+    if jax.default_backend() != "cpu":
+        return 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_WORKERS, cores or 1))
 
 
 def add_sweep_parser(sub):
@@ -91,9 +122,10 @@ def add_sweep_parser(sub):
                         "files are named and recomputed")
     p.add_argument("--max-chunks", type=number(0, MAX_INDEX, integer=True), default=None,
                    help="stop after this many new chunks (continue later with --resume)")
-    p.add_argument("--workers", type=number(1, MAX_WORKERS, integer=True), default=1,
-                   help="chunks run at once on this many threads after the first (default "
-                        "%(default)s; 2 on a 2-core CPU with --chunk 512 or more)")
+    p.add_argument("--workers", type=_workers, default="auto",
+                   help="chunks run at once on this many threads after the first, or 'auto': "
+                        "one per CPU core this process may use on a CPU, 1 on an accelerator "
+                        "(default %(default)s); results do not depend on it")
     add_model_argument(p)
     add_start_argument(p)
     add_cluster_options(p)
@@ -165,7 +197,7 @@ def cmd_sweep(args) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = functools.partial(_show_chunk_warning, warnings.showwarning)
             result = run_sweep(config, spec, gains, out=out, resume=args.resume,
-                               max_chunks=args.max_chunks, workers=args.workers,
+                               max_chunks=args.max_chunks, workers=resolved_workers(args.workers),
                                barrier_timeout=args.barrier_timeout, model=model, task=task)
     except (ValueError, OSError) as exc:  # a joined process then leaves as cluster.py says
         print(f"jaxuvms sweep: {exc}", file=sys.stderr)

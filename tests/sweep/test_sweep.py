@@ -211,7 +211,8 @@ def test_cli_sweep_writes_the_report(tmp_path, batch8):
     (["--task", "force", "--controller", "TS"], "controllers: the force task takes"),
     (["--task", "triangle", "--dt", "0.005"], "dt: must be in (0, 0.002]"),
     (["--task", "plane"], "invalid choice"),
-    (["--workers", "0"], "argument --workers: must be in [1, 64], got 0"),
+    (["--workers", "0"], "argument --workers: must be in [1, 64], got 0 (or 'auto')"),
+    (["--workers", "many"], "must be an integer in [1, 64], got 'many' (or 'auto')"),
 ])
 def test_cli_sweep_rejects_bad_arguments(tmp_path, argv, message):
     proc = subprocess.run([sys.executable, "-m", "jaxuvms", "sweep", "--out",
@@ -228,3 +229,23 @@ def test_float32_sweep_matches_float64(batch8):
                     progress=False)["members"]["BS"]
     assert res["ise"].dtype == np.float32 and not res["diverged"].any()
     np.testing.assert_allclose(res["ise"].sum(1), batch8["ise"].sum(1), rtol=1e-3)
+
+
+def test_cli_workers_auto_is_one_per_core_of_this_process_on_a_cpu(monkeypatch):
+    """``--workers auto`` (the default): the cores of the process's affinity mask (a
+    ``taskset`` or Slurm allocation, not the machine's count), capped at MAX_WORKERS, on the
+    CPU backend; a number is taken as given."""
+    import argparse
+
+    from jaxuvms.cli import sweep as cli_sweep
+
+    parser = argparse.ArgumentParser()
+    cli_sweep.add_sweep_parser(parser.add_subparsers(dest="command"))
+    assert parser.parse_args(["sweep"]).workers == "auto"
+    assert parser.parse_args(["sweep", "--workers", "3"]).workers == 3
+    monkeypatch.setattr(cli_sweep.os, "sched_getaffinity", lambda pid: {0, 5, 7}, raising=False)
+    assert cli_sweep.resolved_workers("auto") == 3
+    monkeypatch.setattr(cli_sweep.os, "sched_getaffinity", lambda pid: set(range(200)),
+                        raising=False)
+    assert cli_sweep.resolved_workers("auto") == 64
+    assert cli_sweep.resolved_workers(2) == 2
