@@ -265,20 +265,6 @@ def compare(res, args, argv):
         proc.wait()
 
 
-def _option_value(text: str):
-    """An ``--xla-option`` value as XLA's option parser wants it: a bool, an int, a float or
-    the string (XLA refuses the string ``"false"`` for a bool option)."""
-    lowered = text.strip().lower()
-    if lowered in ("true", "false"):
-        return lowered == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", nargs="+", default=["DL", "NN"], choices=sorted(CONTROLLERS))
@@ -300,12 +286,7 @@ def main(argv=None):
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "compile_time.json"))
     args = ap.parse_args(argv)
-    args.options = {}
-    for item in args.xla_option:
-        name, eq, value = item.partition("=")
-        if not eq or not name:
-            ap.error(f"--xla-option: expected NAME=VALUE, got {item!r}")
-        args.options[name] = _option_value(value)
+    args.options = harness.xla_options(args.xla_option, ap.error)
     for n in args.horizons:
         if n < 1 or n % args.decimation:
             ap.error(f"--horizons: each a multiple of --decimation {args.decimation}, got {n}")

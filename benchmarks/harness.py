@@ -252,6 +252,31 @@ class Results:
         os.replace(tmp, self.path)
 
 
+def xla_options(items, error) -> dict:
+    """``--xla-option NAME=VALUE`` items as the ``compiler_options`` dict XLA's parser takes:
+    ``true``/``false`` a bool, numbers as numbers, else the string (XLA refuses the string
+    ``"false"`` for a bool option). ``error(message)`` reports a malformed item (argparse's
+    ``ap.error``)."""
+    options = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        if not eq or not name:
+            error(f"--xla-option: expected NAME=VALUE, got {item!r}")
+            continue
+        value = text
+        if text.strip().lower() in ("true", "false"):
+            value = text.strip().lower() == "true"
+        else:
+            for kind in (int, float):
+                try:
+                    value = kind(text)
+                    break
+                except ValueError:
+                    pass
+        options[name] = value
+    return options
+
+
 def xla_cost(compiled) -> dict:
     """XLA's cost analysis of a compiled program (``jax.jit(f).lower(...).compile()``) as one
     dict (``flops``, ``transcendentals``, ``bytes accessed``, ...); JAX versions return it

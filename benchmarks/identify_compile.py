@@ -109,12 +109,7 @@ def main(argv=None):
                     help="an XLA compiler option for every program measured (repeatable)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "identify_compile.json"))
     args = ap.parse_args(argv)
-    options = {}
-    for item in args.xla_option:
-        name, eq, value = item.partition("=")
-        if not eq or not name:
-            ap.error(f"--xla-option: expected NAME=VALUE, got {item!r}")
-        options[name] = value
+    options = harness.xla_options(args.xla_option, ap.error)
     if args.rounds < 1:
         ap.error(f"--rounds: must be >= 1, got {args.rounds}")
     programs, size = problem(args.seconds, tuple(args.fields))

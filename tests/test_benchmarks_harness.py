@@ -210,3 +210,16 @@ def test_derivatives_rounds_on_the_harness(monkeypatch):
     assert row["strategy"] == "square" and row["rounds"] == 2
     assert row["forward_us"] > 0 and row["gradient_us"] > 0
     assert row["gradient_over_forward"] == row["gradient_us"] / row["forward_us"]
+
+
+def test_xla_options_are_typed_as_xlas_parser_wants_them():
+    """``--xla-option``: ``false`` a bool (XLA refuses the string for a bool option), numbers
+    as numbers, anything else the string; an item without ``=`` reported through ``error``."""
+    options = harness.xla_options(["xla_cpu_use_fusion_emitters=false", "a=3", "b=0.5",
+                                   "c=fast", "d=True"], error=pytest.fail)
+    assert options == {"xla_cpu_use_fusion_emitters": False, "a": 3, "b": 0.5, "c": "fast",
+                       "d": True}
+    assert type(options["a"]) is int
+    errors = []
+    harness.xla_options(["nothing"], error=errors.append)
+    assert errors == ["--xla-option: expected NAME=VALUE, got 'nothing'"]
