@@ -58,9 +58,9 @@ def _workers(text: str):
 def resolved_workers(workers) -> int:
     """``--workers``' number: ``auto`` is one thread per CPU core this process may use (its
     affinity mask: a Slurm or ``taskset`` allocation, not the machine's count), at most
-    MAX_WORKERS, on the CPU backend, and 1 on an accelerator. Two chunk threads on two cores
-    ran the default sweep's chunks (64 members) 2.3x faster than one (benchmarks/README.md,
-    "Chunks on two threads"). Called after the cluster join: it starts JAX's backend."""
+    MAX_WORKERS, on the CPU backend, and 1 on an accelerator. Two chunk threads on the two
+    cores of an AMD EPYC (Zen 3, AVX2) ran the default sweep's 64-member chunks 2.3x faster
+    than one (benchmarks/README.md, "Chunks on two threads"). Called after the cluster join: it starts JAX's backend."""
     if workers != "auto":
         return workers
     import jax
