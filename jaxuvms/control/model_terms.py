@@ -35,7 +35,6 @@ from jaxuvms.dynamics import end_effector_position as seed_position
 from jaxuvms.dynamics import mass_matrix as seed_mass_matrix
 from jaxuvms.dynamics import mass_matrix_and_bias as seed_mass_matrix_and_bias
 from jaxuvms.dynamics import nominal as fast
-from jaxuvms.dynamics.kinematics import coordinate_rates
 from jaxuvms.dynamics.model import Model, field_shapes
 
 SEED_N_DOF = 9
@@ -85,7 +84,7 @@ def zeta_rate(nominal, zeta, xi):
     fixed base); without forming the inverse."""
     if not is_model(nominal):
         return seed_terms.zeta_rate(zeta, xi)
-    return coordinate_rates(zeta, xi) if n_base(nominal) else xi
+    return chain.coordinate_rates(nominal, zeta, xi)
 
 
 def velocity_transform_times(nominal, zeta, v):

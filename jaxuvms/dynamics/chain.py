@@ -80,7 +80,7 @@ from jaxuvms.dynamics.integrator import (
     scan_rollout,
     state_is_valid as _seed_state_is_valid,
 )
-from jaxuvms.dynamics.kinematics import body_to_inertial_rotation, coordinate_rates
+from jaxuvms.dynamics.kinematics import body_to_inertial_rotation
 from jaxuvms.dynamics.model import Model, ModelParams, Structure
 from jaxuvms.dynamics.recursive import jvp_of_perturbed
 from jaxuvms.dynamics.spatial import (
@@ -704,7 +704,7 @@ def end_effector_jacobian_dot_xi(model: Model, zeta, xi):
     ``zeta_dot``, exact)."""
     _check(model, zeta=zeta, xi=xi)
     _, jdot = jax.jvp(lambda z: _tool_jacobian(model, z)[1], (zeta,),
-                      (_rates(model, zeta, xi),))
+                      (coordinate_rates(model, zeta, xi),))
     return jdot @ xi
 
 
@@ -790,17 +790,24 @@ def kinetic_energy(model: Model, zeta, xi):
     return 0.5 * xi @ _mass(model, zeta) @ xi
 
 
-def _rates(model: Model, zeta, xi):
-    """``zeta_dot``: (2.11) for a floating base (``kinematics.coordinate_rates``), ``xi`` for a
-    fixed one."""
-    return coordinate_rates(zeta, xi) if model.structure.base == "floating" else xi
-
-
 def _rate_entries(model: Model, zeta, xi):
-    """``_rates`` on lists of scalars."""
+    """``zeta_dot`` (2.11) on lists of scalars: ``scalar.base_rates`` for a floating base (as
+    ``kinematics.coordinate_rates``; under ``vmap`` that array form's 3x3 products are batched
+    dot kernels, which made the seed's RK4 step at 64 members 1.1-1.2x slower than the fast
+    path's), ``xi`` for a fixed one."""
     if model.structure.base != "floating":
         return list(xi)
-    return _split(coordinate_rates(jnp.stack(zeta[:6]), jnp.stack(xi[:6])))[0] + list(xi[6:])
+    angles = zeta[3:6]
+    return sc.base_rates([jnp.sin(a) for a in angles], [jnp.cos(a) for a in angles],
+                         xi) + list(xi[6:])
+
+
+def coordinate_rates(model: Model, zeta, xi):
+    """``zeta_dot = (J_I^b)^-1 xi`` (n_dof,), (2.11) for a floating base without forming the
+    inverse; ``xi`` for a fixed one."""
+    if model.structure.base != "floating":
+        return xi
+    return jnp.stack(_rate_entries(model, *_split(zeta, xi)))
 
 
 @jax.jit
@@ -808,7 +815,7 @@ def state_derivative(model: Model, state: State, tau, f_ee=None) -> State:
     """``(zeta_dot, xi_dot)`` of the plant state (``f_ee`` as in ``forward_dynamics``)."""
     _check(model, zeta=state.zeta, xi=state.xi, tau=tau)
     _check_force(f_ee)
-    return State(_rates(model, state.zeta, state.xi),
+    return State(coordinate_rates(model, state.zeta, state.xi),
                  _forward(model, state.zeta, state.xi, tau, f_ee))
 
 
@@ -833,7 +840,7 @@ def _step(model: Model, state: State, tau, dt, method, f_ee=None):
     n = model.structure.n_dof
     if method == "semi_implicit_euler":
         xi = state.xi + dt * _forward(model, state.zeta, state.xi, tau, f_ee)
-        return State(state.zeta + dt * _rates(model, state.zeta, xi), xi)
+        return State(state.zeta + dt * coordinate_rates(model, state.zeta, xi), xi)
     if not n:
         return state
     zeta, xi, tau = _split(state.zeta, state.xi, tau)

@@ -41,7 +41,6 @@ from jax.custom_derivatives import SymbolicZero
 
 from jaxuvms.dynamics import body_terms, checks
 from jaxuvms.dynamics import scalar as sc
-from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import cholesky_factor_entries, cholesky_solve_factored
 
@@ -200,14 +199,7 @@ def _mass_and_bias(p: UVMSParams, zeta, xi, sin, cos, one, f_ee=None):
 
 def coordinate_rates(xi, sin, cos):
     """``(J_I^b)^-1 xi`` as ``kinematics.coordinate_rates`` (with its gimbal-lock clamp)."""
-    r_v = sc.vehicle_rotation(sin, cos)
-    eta1 = sc.mv(r_v, (xi[0], xi[1], xi[2]))
-    sf, st, cf, ct = sin[0], sin[1], cos[0], cos[1]
-    ct = jnp.where(jnp.abs(ct) < GIMBAL_LOCK_COS, jnp.copysign(GIMBAL_LOCK_COS, ct), ct)
-    tt = st / ct
-    p_, q_, r_ = xi[3], xi[4], xi[5]
-    eta2 = (p_ + sf * tt * q_ + cf * tt * r_, cf * q_ - sf * r_, sf / ct * q_ + cf / ct * r_)
-    return list(eta1) + list(eta2) + [xi[6], xi[7], xi[8]]
+    return sc.base_rates(sin, cos, xi) + [xi[6], xi[7], xi[8]]
 
 
 def entries(vector):

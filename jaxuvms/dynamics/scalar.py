@@ -18,6 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
 from jaxuvms.dynamics.params import UVMSParams
 
 
@@ -236,6 +237,21 @@ def vehicle_rotation(sin, cos):
         (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
         (-st, ct * sf, ct * cf),
     )
+
+
+def base_rates(sin, cos, xi):
+    """``(J_I^b)^-1`` of the floating base on scalars: ``(R_I^B^T v, J_ab^-1 w)`` (2.11)-(2.12),
+    from the sines/cosines of ``[phi theta psi ...]`` and ``xi``'s first six entries, as
+    ``kinematics.coordinate_rates`` (its gimbal-lock clamp of ``cos theta`` included); a list
+    of 6."""
+    r_v = vehicle_rotation(sin, cos)
+    eta1 = mv(r_v, (xi[0], xi[1], xi[2]))
+    sf, st, cf, ct = sin[0], sin[1], cos[0], cos[1]
+    ct = jnp.where(jnp.abs(ct) < GIMBAL_LOCK_COS, jnp.copysign(GIMBAL_LOCK_COS, ct), ct)
+    tt = st / ct
+    p_, q_, r_ = xi[3], xi[4], xi[5]
+    eta2 = (p_ + sf * tt * q_ + cf * tt * r_, cf * q_ - sf * r_, sf / ct * q_ + cf / ct * r_)
+    return list(eta1) + list(eta2)
 
 
 def arm(p: UVMSParams, sin, cos):

@@ -81,6 +81,25 @@ def test_seed_model_equals_fast_path_in_water_with_current(rng):
         _close(tau_back, tau)
 
 
+def test_coordinate_rates_equal_the_kinematics_array_form_and_its_gimbal_clamp(rng):
+    """``chain.coordinate_rates`` (scalar form, what the step integrates) equals
+    ``kinematics.coordinate_rates`` (2.11), also at and beside theta = +-90 deg, where both clamp
+    ``cos theta``; a fixed base's rates are its joint rates."""
+    from jaxuvms.dynamics.kinematics import coordinate_rates
+
+    model = seed_model()
+    thetas = [0.3, np.pi / 2, -np.pi / 2, np.pi / 2 - 1e-8]
+    for theta in thetas:
+        zeta, xi = rng.uniform(-1, 1, 9), rng.normal(size=9)
+        zeta[4] = theta
+        ours, ref = chain.coordinate_rates(model, zeta, xi), coordinate_rates(zeta, xi)
+        assert np.all(np.isfinite(ours))
+        _close(ours, ref)
+    fixed = model_io.load("ax12-bench")
+    xi = rng.normal(size=fixed.structure.n_dof)
+    np.testing.assert_array_equal(chain.coordinate_rates(fixed, np.zeros_like(xi), xi), xi)
+
+
 @pytest.mark.slow
 def test_seed_model_equals_reference_in_water_with_current(rng):
     p = _seed_in_current()
