@@ -71,15 +71,6 @@ from jax.custom_derivatives import SymbolicZero
 
 from jaxuvms.dynamics import checks
 from jaxuvms.dynamics import scalar as sc
-from jaxuvms.dynamics.integrator import (
-    DEFAULT_DT,
-    METHODS,
-    Rollout,
-    State,
-    rk4,
-    scan_rollout,
-    state_is_valid as _seed_state_is_valid,
-)
 from jaxuvms.dynamics.kinematics import body_to_inertial_rotation
 from jaxuvms.dynamics.model import Model, ModelParams, Structure
 from jaxuvms.dynamics.recursive import jvp_of_perturbed
@@ -88,6 +79,15 @@ from jaxuvms.dynamics.spatial import (
     cholesky_solve_factored,
     safe_norm,
     skew,
+)
+from jaxuvms.dynamics.stepping import (
+    DEFAULT_DT,
+    METHODS,
+    Rollout,
+    State,
+    floating_state_is_valid,
+    rk4,
+    scan_rollout,
 )
 
 def _check(model, **vectors):
@@ -856,10 +856,10 @@ def _step(model: Model, state: State, tau, dt, method, f_ee=None):
 
 def state_is_valid(model: Model, state: State, max_abs: float = 1e6, dt=None):
     """False for a diverged state: non-finite or beyond ``max_abs``; for a floating base also at
-    gimbal lock or in the band near it that a step ``dt`` cannot resolve (as
-    ``integrator.state_is_valid``, which a fixed base, having no Euler angles, does not need)."""
+    gimbal lock or in the band near it that a step ``dt`` cannot resolve
+    (``stepping.floating_state_is_valid``; a fixed base has no Euler angles)."""
     if model.structure.base == "floating":
-        return _seed_state_is_valid(state, max_abs, dt)
+        return floating_state_is_valid(state, max_abs, dt)
     finite = jnp.all(jnp.isfinite(state.zeta)) & jnp.all(jnp.isfinite(state.xi))
     return finite & (jnp.max(jnp.abs(state.zeta), initial=0.0) < max_abs) & (
         jnp.max(jnp.abs(state.xi), initial=0.0) < max_abs)

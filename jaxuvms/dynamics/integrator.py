@@ -13,24 +13,21 @@ Two schemes, chosen by a static argument:
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxuvms.dynamics import checks, recursive
-from jaxuvms.dynamics.kinematics import gimbal_lock
 from jaxuvms.dynamics.params import UVMSParams
-
-DEFAULT_DT = 1e-3  # s, the dissertation's 1 kHz
-METHODS = ("rk4", "semi_implicit_euler")
-
-
-class State(NamedTuple):
-    """Plant state: ``zeta`` (9,) positions/angles, ``xi`` (9,) body-frame velocities."""
-
-    zeta: jax.Array
-    xi: jax.Array
+from jaxuvms.dynamics.stepping import (
+    DEFAULT_DT,
+    METHODS,
+    Rollout,
+    State,
+    floating_state_is_valid,
+    rk4,
+    scan_rollout,
+)
 
 
 @jax.jit
@@ -42,28 +39,6 @@ def state_derivative(params: UVMSParams, state: State, tau, f_ee=None) -> State:
                                             recursive.entries(state.xi),
                                             recursive.entries(tau), f_ee)
     return State(jnp.stack(zeta_dot, -1), jnp.stack(xi_dot, -1))
-
-
-def rk4(f, y, dt, dtype):
-    """One classical Runge-Kutta step of ``y_dot = f(y)``, ``y`` any pytree (the seed's list of
-    scalars, a model's state vector), ``dtype`` the precision of the stage coefficients.
-
-    The four stages run as a ``lax.scan`` (one compiled dynamics evaluation, stage results
-    materialised between evaluations); unrolled, XLA compiles for many minutes.
-    """
-    offsets = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype) * dt
-    weights = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype)
-    tree = jax.tree_util.tree_map
-
-    def stage(carry, coef):
-        k_prev, acc = carry
-        offset, weight = coef
-        k = f(tree(lambda yk, kk: yk + offset * kk, y, k_prev))
-        return (k, tree(lambda a, kk: a + weight * kk, acc, k)), None
-
-    zeros = tree(jnp.zeros_like, y)
-    (_, acc), _ = jax.lax.scan(stage, (zeros, zeros), (offsets, weights))
-    return tree(lambda yk, a: yk + dt / 6.0 * a, y, acc)
 
 
 def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
@@ -114,25 +89,6 @@ def _step(params, state, tau, dt, f_ee, method):
                  jnp.stack(xi_new, -1))
 
 
-def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
-    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
-    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
-    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
-    cannot resolve)."""
-    finite = jnp.all(jnp.isfinite(state.zeta)) & jnp.all(jnp.isfinite(state.xi))
-    bounded = (jnp.max(jnp.abs(state.zeta)) < max_abs) & (jnp.max(jnp.abs(state.xi)) < max_abs)
-    return finite & bounded & ~gimbal_lock(state.zeta, state.xi, dt)
-
-
-class Rollout(NamedTuple):
-    """Result of ``rollout``: samples every ``decimation`` steps, and a divergence flag."""
-
-    zeta: jax.Array  # (n_samples, 9)
-    xi: jax.Array  # (n_samples, 9)
-    final: State
-    diverged: jax.Array  # () bool; the state is frozen at the last valid value from then on
-
-
 def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
             decimation: int = 1, method: str = "rk4") -> Rollout:
     """Open-loop simulation with a constant input ``tau`` (9,) for ``n_steps`` steps; jitted,
@@ -153,6 +109,14 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
                     method=method)
 
 
+def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
+    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
+    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
+    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
+    cannot resolve)."""
+    return floating_state_is_valid(state, max_abs, dt)
+
+
 @functools.partial(jax.jit, static_argnames=("n_steps", "decimation", "method"))
 def _rollout(params, state0, tau, n_steps, dt, decimation, method):
     """``rollout``, jitted; the shape and static-argument checks run when it is traced."""
@@ -166,22 +130,3 @@ def _rollout(params, state0, tau, n_steps, dt, decimation, method):
                         lambda state: state_is_valid(state, dt=dt), state0, n_steps, decimation)
 
 
-def scan_rollout(advance, is_valid, state0: State, n_steps: int, decimation: int) -> Rollout:
-    """The open-loop scan of ``rollout`` (and ``chain.rollout``): ``advance(state)`` one step,
-    ``is_valid(state)`` the divergence test; an invalid member keeps its last valid state."""
-
-    def one(carry, _):
-        state, diverged = carry
-        new = advance(state)
-        bad = diverged | ~is_valid(new)
-        state = jax.tree_util.tree_map(lambda old, nw: jnp.where(bad, old, nw), state, new)
-        return (state, bad), None
-
-    def block(carry, _):
-        carry, _ = jax.lax.scan(one, carry, None, length=decimation)
-        return carry, carry[0]
-
-    (final, diverged), samples = jax.lax.scan(
-        block, (state0, ~is_valid(state0)), None, length=n_steps // decimation
-    )
-    return Rollout(samples.zeta, samples.xi, final, diverged)
