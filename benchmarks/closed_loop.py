@@ -17,7 +17,7 @@ In one process:
      and batched on 1 and 2 threads) on the rigid-only model exported by jaxuvms.interop.mujoco.
   4. Where the time goes, B = 1024 float64: each part alone in a lax.scan of the same length as
      the closed loop (plant RK4 step; each controller's update; the controllers' nominal model
-     ``dynamics.nominal.nominal_torque``), its time per member-step and, except for the plant
+     ``model_terms.nominal_torque``), its time per member-step and, except for the plant
      (see step_throughput.py), XLA's FLOP count per member-step (cost analysis of one vmapped
      evaluation); the rest of the closed loop is the rollout's bookkeeping (reference, validity
      checks, metrics, selects).
@@ -29,12 +29,13 @@ In one process:
      DL on two threads beat MuJoCo on two. With ``--chunk N``, DL also on 1 and 2 threads in
      consecutive calls of N members each (one call's intermediates then stay in cache).
   6. With --profile only: where the DL loop's time goes (``profile_stages``), kernel time per
-     part (plant, nominal model, controller and rollout) and per stage of the fast path, from
+     part (plant, nominal model, controller and rollout) and per stage of the dynamics, from
      an XLA trace of one run at B = 1024 (20 steps).
-  7. With --generic-only only: the seed's closed loop (BS, NN, DL, float64) through the generic
-     dynamics (plant and nominal as ``Model``s of ``SEED_STRUCTURE``, ``dynamics.chain``)
-     against the same loop through the seed's fast path (``UVMSParams``: ``dynamics.step``,
-     ``dynamics.nominal``), the same numbers, batches 1, 64 and 1024, timed interleaved
+  7. With --generic-only only: the seed's closed loop (BS, NN, DL, float64) with plant and
+     nominal as ``Model``s of ``SEED_STRUCTURE`` against the same loop on the seed's
+     ``UVMSParams`` (the same ``dynamics.chain`` dynamics, converted by ``model.as_model``;
+     until 0dcce62 the seed's own scalar fast path,
+     ``results/closed_loop_generic_1core_0dcce62.json``), the same numbers, batches 1, 64 and 1024, timed interleaved
      (--rounds), and both compile times; with --model, that model's DL loop too
      (``DL.params_for(model)``, ``hold_and_sway(model)``, its plants perturbed as item 1's).
 Results go to --out (default benchmarks/results/closed_loop.json), with the command as run and
@@ -77,7 +78,7 @@ from jaxuvms.control import (  # noqa: E402
 from jaxuvms.control.references import hold_and_sway  # noqa: E402
 from jaxuvms.dynamics import State, rigid_body_only, seed_uvms, step  # noqa: E402
 from jaxuvms.dynamics.model import SEED_STRUCTURE, Model, seed_model_params  # noqa: E402
-from jaxuvms.dynamics.nominal import nominal_torque  # noqa: E402
+from jaxuvms.control.model_terms import nominal_torque  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DT = 1e-3
@@ -119,7 +120,7 @@ def _model_plants(model, batch, seed=0):
 
 
 def measure_generic(record, batches=(1, 64, 1024), rounds=7, model_name=None):
-    """Item 7: the seed's closed loop through ``dynamics.chain`` against the fast path; each
+    """Item 7: the seed's closed loop on ``Model``s against its ``UVMSParams``; each
     row goes to ``record(section, row)`` as it is measured (``generic_seed``,
     ``generic_model``)."""
     from jaxuvms.dynamics.model_io import load
@@ -133,7 +134,7 @@ def measure_generic(record, batches=(1, 64, 1024), rounds=7, model_name=None):
         for controller in (BS, NN, DL):
             params = controller.default_params(dtype)
             calls, compile_s, outputs = {}, {}, {}
-            for path, nom, pl in (("fast_path", nominal, plants),
+            for path, nom, pl in (("params", nominal, plants),
                                   ("generic", _as_model(nominal), _as_model(plants))):
                 start = time.perf_counter()
                 exe = _forward_fn(controller, n_steps).lower(params, nom, pl, state0).compile()
@@ -141,7 +142,7 @@ def measure_generic(record, batches=(1, 64, 1024), rounds=7, model_name=None):
                 outputs[path] = exe(params, nom, pl, state0)
                 calls[path] = (lambda e=exe, g=params, n=nom, q=pl: jax.block_until_ready(
                     e(g, n, q, state0)))
-            ise_f, ise_g = (np.asarray(outputs[k][0]) for k in ("fast_path", "generic"))
+            ise_f, ise_g = (np.asarray(outputs[k][0]) for k in ("params", "generic"))
             res = harness.interleaved(calls, rounds)
             per = batch * n_steps
             row = {"controller": controller.name, "batch": batch, "n_steps": n_steps,
@@ -152,15 +153,15 @@ def measure_generic(record, batches=(1, 64, 1024), rounds=7, model_name=None):
                    "ise_max_relative_difference": float(np.max(np.abs(ise_g - ise_f)
                                                                / np.abs(ise_f))),
                    "load_average": os.getloadavg()}
-            row["generic_over_fast_path"] = {
-                "median": row["median_us"]["generic"] / row["median_us"]["fast_path"],
-                "best": row["best_us"]["generic"] / row["best_us"]["fast_path"],
-                "compile": compile_s["generic"] / compile_s["fast_path"]}
+            row["generic_over_params"] = {
+                "median": row["median_us"]["generic"] / row["median_us"]["params"],
+                "best": row["best_us"]["generic"] / row["best_us"]["params"],
+                "compile": compile_s["generic"] / compile_s["params"]}
             record("generic_seed", row)
             print(f"[generic] {controller.name:3s} B={batch:5d}: median "
-                  f"{row['median_us']['generic']:8.3f} vs {row['median_us']['fast_path']:8.3f} "
-                  f"us/member-step (generic vs fast path, {row['generic_over_fast_path']['median']:.3f}x),"
-                  f" compile {compile_s['generic']:.1f} vs {compile_s['fast_path']:.1f} s, "
+                  f"{row['median_us']['generic']:8.3f} vs {row['median_us']['params']:8.3f} "
+                  f"us/member-step (Model vs UVMSParams, {row['generic_over_params']['median']:.3f}x),"
+                  f" compile {compile_s['generic']:.1f} vs {compile_s['params']:.1f} s, "
                   f"ISE rel. difference {row['ise_max_relative_difference']:.1e}, load "
                   f"{row['load_average'][0]:.1f}", flush=True)
     if model_name is not None:
@@ -284,7 +285,7 @@ def profile_stages(batch=1024, n_steps=20, trace_dir=None):
     """Where the DL closed loop's time goes: one run under ``jax.profiler`` with XLA's
     per-kernel trace events (``--xla_cpu_enable_xprof_traceme``, set by ``--profile`` before
     JAX starts), each kernel's time attributed through its HLO metadata to the plant step or
-    the controllers' nominal model and to the fast path's stage (``scalar.materialize``'s
+    the controllers' nominal model and to the dynamics' stage (``scalar.materialize``'s
     ``stage_<name>`` scopes; kernels outside a stage count as "other" of their part, e.g. the
     plant's Cholesky factor and solve). Kernel time summed over threads."""
     import collections
@@ -516,8 +517,7 @@ def main(argv=None):
     ap.add_argument("--profile", action="store_true",
                     help="only the kernel time per part and stage of the DL loop (item 6)")
     ap.add_argument("--generic-only", action="store_true",
-                    help="only the seed's loop through the generic dynamics against the fast "
-                         "path (item 7)")
+                    help="only the seed's loop on Models against its UVMSParams (item 7)")
     ap.add_argument("--model", help="with --generic-only: also this model's DL loop (a "
                                     "built-in name or a model file)")
     args = ap.parse_args(argv)

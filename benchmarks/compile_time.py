@@ -3,9 +3,10 @@
 Issue 18, items 2 and 5. In one process, cold (``jax.clear_caches()`` before each program, no
 persistent cache), on the joint task of Sec. 3.4.2 with SPEC section 7's mismatch and current:
 
-  1. ``plant``: the plant alone, a ``lax.scan`` of 200 RK4 steps at B = 1, on the seed's fast
-     path (``dynamics.step`` on ``UVMSParams``) and on the generic path (``dynamics.chain.step``
-     on ``seed_model()``).
+  1. ``plant``: the plant alone, a ``lax.scan`` of 200 RK4 steps at B = 1, on the seed's
+     ``UVMSParams`` (path ``params``: ``dynamics.step``, which runs ``dynamics.chain`` on
+     ``model.as_model``; until 0dcce62 the seed's own scalar fast path, then named ``fast``) and
+     on ``seed_model()`` (path ``generic``: ``dynamics.chain.step``).
   2. ``loops``: per controller, path and batch B (members differing in their plant's masses,
      vmapped): the forward closed loop (``control.closed_loop``, the total ISE per member) and
      the gradient of the members' mean total ISE with respect to the controller's gains
@@ -18,7 +19,7 @@ persistent cache), on the joint task of Sec. 3.4.2 with SPEC section 7's mismatc
      (``--plain-gradient``) and checkpointed per sample only (``--sample-gradient``,
      ``checkpoint="sample"``), timed in the same rounds.
 
-    python benchmarks/compile_time.py [--controllers DL NN] [--paths fast generic]
+    python benchmarks/compile_time.py [--controllers DL NN] [--paths params generic]
         [--batches 1 64] [--horizons 500 2000] [--decimation 50] [--rounds 3] [--no-plant]
         [--plain-gradient] [--sample-gradient] [--xla-option NAME=VALUE ...]
         [--compare-with DIR] [--out FILE]
@@ -93,7 +94,7 @@ def models(path: str, batch: int):
     """``(nominal, plants)`` of the joint task's default mismatch: the nominal of the seed (its
     ``UVMSParams`` or ``seed_model()``) and ``batch`` plants with the current, their masses
     scaled by 0.95..1.05 (a leading axis on every parameter)."""
-    true = seed_uvms() if path == "fast" else seed_model()
+    true = seed_uvms() if path == "params" else seed_model()
     nominal = nominal_model(true, "default")
     plant = with_plant_current(true, "default")
     scale = jnp.linspace(0.95, 1.05, batch) if batch > 1 else jnp.ones(1)
@@ -129,7 +130,7 @@ def programs(controller, nominal, n_steps, decimation):
 def measure_plant(res, args):
     state = State(joint_task_initial_zeta(), jnp.zeros(9))
     tau = jnp.zeros(9)
-    for path, model, fn in (("fast", seed_uvms(), step), ("generic", seed_model(), chain.step)):
+    for path, model, fn in (("params", seed_uvms(), step), ("generic", seed_model(), chain.step)):
         def scan(m, s, f=fn):
             return jax.lax.scan(lambda x, _: (f(m, x, tau, DT), None), s, None, length=200)[0]
 
@@ -268,7 +269,8 @@ def compare(res, args, argv):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", nargs="+", default=["DL", "NN"], choices=sorted(CONTROLLERS))
-    ap.add_argument("--paths", nargs="+", default=["fast", "generic"], choices=["fast", "generic"])
+    ap.add_argument("--paths", nargs="+", default=["params", "generic"],
+                    choices=["params", "generic"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 64])
     ap.add_argument("--horizons", nargs="+", type=int, default=[500, 2000])
     ap.add_argument("--decimation", type=int, default=50)

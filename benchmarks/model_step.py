@@ -6,15 +6,17 @@
      over a vmapped batch, in microseconds per member-step, and its compile time; beside it
      one ``pin.aba`` call on the same model from Python (``pinocchio_model(structure,
      params)``) and four of them (an RK4 step's dynamics, without the integration).
-  2. The seed model in water with a (0.2, 0, 0) m/s current: the generic RK4 step beside
-     today's fast path (``jaxuvms.dynamics.step``, as benchmarks/step_throughput.py calls it)
-     at batch 1 and 64, step time and compile time, timed interleaved, and at batch 64 with
-     the parameters batched over the members too (masses and added mass scaled by
-     U(0.95, 1.05), as a sweep's plants; each path's parameters split into scalars once
-     before the loop, ``chain.entries`` / ``recursive.param_entries``, as the rollouts do);
-     and XLA's FLOP count
-     per member of one vmapped step, of one vmapped mass matrix (the fast path's: the
-     Jacobian path's ``dynamics.mass_matrix``) and of one vmapped forward dynamics, both
+  2. The seed model in water with a (0.2, 0, 0) m/s current: the RK4 step of ``seed_model()``
+     (``chain.step``) beside the seed's ``UVMSParams`` entry point (``jaxuvms.dynamics.step``, as
+     benchmarks/step_throughput.py calls it: the same ``chain`` dynamics, the parameters
+     converted by ``model.as_model`` inside each step; until 0dcce62 the seed's own scalar fast
+     path, ``results/model_step_1core_0dcce62.json``) at batch 1 and 64, step time and compile
+     time, timed interleaved, and at batch 64 with the parameters batched over the members too
+     (masses and added mass scaled by U(0.95, 1.05), as a sweep's plants; each path's
+     parameters split into scalars once before the loop, ``chain.entries``, after
+     ``as_model`` for the ``UVMSParams``, as the rollouts do); and XLA's FLOP count per member
+     of one vmapped step, of one vmapped mass matrix (for the ``UVMSParams``:
+     the Jacobian path's ``dynamics.mass_matrix``) and of one vmapped forward dynamics, both
      paths.
 
     python benchmarks/model_step.py [--quick] [--batch 64] [--max-n 7] [--out FILE]
@@ -46,7 +48,6 @@ from jaxuvms.dynamics import (
     chain,
     forward_dynamics,
     mass_matrix,
-    recursive,
     seed_uvms,
     step,
     updated,
@@ -55,6 +56,7 @@ from jaxuvms.dynamics.model import (
     SEED_STRUCTURE,
     Joint,
     Model,
+    as_model,
     Structure,
     model_params,
     seed_model_params,
@@ -141,7 +143,7 @@ def generic_step(model, s, t):
     return chain.step(model, s, t, DT)
 
 
-def fast_step(params, s, t):
+def params_step(params, s, t):
     return step(params, s, t, DT)
 
 
@@ -155,14 +157,14 @@ def flops_per_member(fn, model, *batched):
 def record_times(rec, timing, member_steps):
     """Both paths' best and median us per member-step of ``harness.interleaved``'s ``timing``
     into ``rec``; returns the line that says them."""
-    for name in ("generic", "fast_path"):
+    for name in ("generic", "params"):
         rec[f"{name}_us_per_member_step"] = timing["best_s"][name] / member_steps * 1e6
         rec[f"{name}_median_us_per_member_step"] = timing["median_s"][name] / member_steps * 1e6
     return (f"{rec['generic_us_per_member_step']:8.2f} vs "
-            f"{rec['fast_path_us_per_member_step']:8.2f} us/member-step (generic vs fast path, "
+            f"{rec['params_us_per_member_step']:8.2f} us/member-step (generic vs UVMSParams, "
             f"best; medians "
             f"{rec['generic_median_us_per_member_step']:.2f} vs "
-            f"{rec['fast_path_median_us_per_member_step']:.2f})")
+            f"{rec['params_median_us_per_member_step']:.2f})")
 
 
 def measure_seed_batched_params(res, args, p):
@@ -173,16 +175,16 @@ def measure_seed_batched_params(res, args, p):
     state, tau = states(9, batch)
     gen, gen_c = compile_timed(batched_runner(generic_step, chain.entries, n_steps), models,
                                state, tau)
-    fast, fast_c = compile_timed(batched_runner(fast_step, recursive.param_entries, n_steps),
+    fast, fast_c = compile_timed(batched_runner(params_step, lambda q: chain.entries(as_model(q)), n_steps),
                                  plants, state, tau)
     agree = float(jnp.max(jnp.abs(gen(models, state, tau).xi - fast(plants, state, tau).xi)))
     r = harness.interleaved({
         "generic": lambda: jax.block_until_ready(gen(models, state, tau)),
-        "fast_path": lambda: jax.block_until_ready(fast(plants, state, tau)),
+        "params": lambda: jax.block_until_ready(fast(plants, state, tau)),
     }, rounds=3 if args.quick else 5)
     per = batch * n_steps
     rec = {"batch": batch, "n_steps": n_steps, "parameters": "batched", "generic_compile_s":
-           gen_c, "fast_path_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
+           gen_c, "params_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
            "loadavg": list(os.getloadavg())}
     times = record_times(rec, r, per)
     res.add("seed", rec)
@@ -232,44 +234,44 @@ def measure_seed(res, args):
         n_steps = (200 if args.quick else 500) if batch == 1 else (20 if args.quick else 50)
         state, tau = states(9, batch)
         gen, gen_c = compile_timed(scan_runner(generic_step, n_steps), model, state, tau)
-        fast, fast_c = compile_timed(scan_runner(fast_step, n_steps), p, state, tau)
+        fast, fast_c = compile_timed(scan_runner(params_step, n_steps), p, state, tau)
         out_g = gen(model, state, tau)
         out_f = fast(p, state, tau)
         agree = float(jnp.max(jnp.abs(out_g.xi - out_f.xi)))
         r = harness.interleaved({
             "generic": lambda g=gen, s=state, t=tau: jax.block_until_ready(g(model, s, t)),
-            "fast_path": lambda f=fast, s=state, t=tau: jax.block_until_ready(f(p, s, t)),
+            "params": lambda f=fast, s=state, t=tau: jax.block_until_ready(f(p, s, t)),
         }, rounds=3 if args.quick else 5)
         per = batch * n_steps
         rec = {"batch": batch, "n_steps": n_steps, "generic_compile_s": gen_c,
-               "fast_path_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
+               "params_compile_s": fast_c, "max_abs_xi_difference": agree, "timing": r,
                "loadavg": list(os.getloadavg())}
-        for name, fn, m in (("generic", generic_step, model), ("fast_path", fast_step, p)):
+        for name, fn, m in (("generic", generic_step, model), ("params", params_step, p)):
             rec[f"{name}_step_flops_per_member"] = flops_per_member(
                 lambda m_, z, x, t, f=fn: f(m_, State(z, x), t), m, state.zeta, state.xi, tau)
         rec["generic_mass_matrix_flops_per_member"] = flops_per_member(
             chain.mass_matrix, model, state.zeta)
-        rec["fast_path_mass_matrix_flops_per_member"] = flops_per_member(
+        rec["params_mass_matrix_flops_per_member"] = flops_per_member(
             mass_matrix, p, state.zeta)
         rec["generic_forward_dynamics_flops_per_member"] = flops_per_member(
             chain.forward_dynamics, model, state.zeta, state.xi, tau)
-        rec["fast_path_forward_dynamics_flops_per_member"] = flops_per_member(
+        rec["params_forward_dynamics_flops_per_member"] = flops_per_member(
             forward_dynamics, p, state.zeta, state.xi, tau)
         times = record_times(rec, r, per)
-        for name, exe in (("generic", gen), ("fast_path", fast)):  # in the optimised program
+        for name, exe in (("generic", gen), ("params", fast)):  # in the optimised program
             rec[f"{name}_sines_and_cosines"] = len(re.findall(r" (?:sine|cosine)\(",
                                                               exe.as_text()))
         res.add("seed", rec)
         print(f"seed B={batch}: {times}, compile {gen_c:5.1f} vs {fast_c:5.1f} s, "
               f"sines and cosines in the step's program {rec['generic_sines_and_cosines']} vs "
-              f"{rec['fast_path_sines_and_cosines']}, "
+              f"{rec['params_sines_and_cosines']}, "
               f"|xi diff| {agree:.1e}; XLA FLOP per member: step "
               f"{rec['generic_step_flops_per_member']:.0f} vs "
-              f"{rec['fast_path_step_flops_per_member']:.0f}, M "
+              f"{rec['params_step_flops_per_member']:.0f}, M "
               f"{rec['generic_mass_matrix_flops_per_member']:.0f} vs "
-              f"{rec['fast_path_mass_matrix_flops_per_member']:.0f}, forward dynamics "
+              f"{rec['params_mass_matrix_flops_per_member']:.0f}, forward dynamics "
               f"{rec['generic_forward_dynamics_flops_per_member']:.0f} vs "
-              f"{rec['fast_path_forward_dynamics_flops_per_member']:.0f}", flush=True)
+              f"{rec['params_forward_dynamics_flops_per_member']:.0f}", flush=True)
 
 
 def main(argv=None):

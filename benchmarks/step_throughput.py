@@ -58,9 +58,8 @@ from jaxuvms.dynamics import (  # noqa: E402
     updated,
 )
 from jaxuvms.dynamics.kinematics import coordinate_rates  # noqa: E402
-from jaxuvms.dynamics.recursive import (  # noqa: E402
-    mass_matrix_and_bias as recursive_mass_and_bias,
-)
+from jaxuvms.dynamics import chain  # noqa: E402
+from jaxuvms.dynamics.model import as_model  # noqa: E402
 from jaxuvms.dynamics.spatial import cholesky_solve  # noqa: E402
 from numpy_step import NumpyUVMS  # noqa: E402
 
@@ -540,8 +539,8 @@ def profile(res, quick):
             jax.vmap(_reference_forward_dynamics, (None, 0, 0, 0)), (params, zeta, xi, tau)),
         "mass_matrix_and_bias, Jacobian path (public)": (
             jax.vmap(mass_matrix_and_bias, (None, 0, 0)), (params, zeta, xi)),
-        "mass_matrix_and_bias, recursive path": (
-            jax.vmap(recursive_mass_and_bias, (None, 0, 0)), (params, zeta, xi)),
+        "mass_matrix_and_bias, chain (CRBA + RNEA, scalar form)": (
+            jax.vmap(chain.mass_matrix_and_bias, (None, 0, 0)), (as_model(params), zeta, xi)),
         "body_jacobians + jvp (J, Jdot)": (
             jax.vmap(lambda p, z, x: jax.jvp(lambda q: body_jacobians(p, q), (z[6:9],),
                                              (x[6:9],)), (None, 0, 0)), (params, zeta, xi)),

@@ -82,8 +82,8 @@ def test_no_module_uses_another_modules_private_names():
 
 @pytest.mark.parametrize("source, expected", [
     ("from jaxuvms.studies.sweep import _pad", [("jaxuvms.studies.sweep", "_pad", 1)]),
-    ("from jaxuvms.dynamics import recursive as rc\nrc._sub(1, 2)",
-     [("jaxuvms.dynamics.recursive", "_sub", 2)]),
+    ("from jaxuvms.dynamics import chain as ch\nch._cut(1, 2)",
+     [("jaxuvms.dynamics.chain", "_cut", 2)]),
     ("import jaxuvms.studies.sweep as sweep\nsweep._RunFolder", [
         ("jaxuvms.studies.sweep", "_RunFolder", 2)]),
     ("from . import _checks", [("jaxuvms.studies", "_checks", 1)]),

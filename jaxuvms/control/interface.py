@@ -17,8 +17,6 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import nominal as fast
-from jaxuvms.dynamics import recursive
 
 
 class Controller(NamedTuple):
@@ -32,26 +30,6 @@ class Controller(NamedTuple):
     init: Callable
     update: Callable
     params_for: Optional[Callable] = None
-
-
-def zeta_rate(zeta, xi):
-    """``zeta_dot = (J_I^b)^-1 xi`` (2.11), without forming the inverse (scalar form; the seed's
-    nine coordinates, ``model_terms.zeta_rate`` for any model)."""
-    sin, cos = recursive.trig(recursive.entries(zeta))
-    return jnp.stack(recursive.coordinate_rates(recursive.entries(xi), sin, cos), -1)
-
-
-def velocity_transform_times(zeta, v):
-    """``J_I^b(zeta) v`` (2.12), closed form (``dynamics.nominal``)."""
-    sin, cos = recursive.trig(recursive.entries(zeta))
-    return jnp.stack(fast.velocity_transform_times(sin, cos, recursive.entries(v)), -1)
-
-
-def velocity_transform_rate_times(zeta, zeta_dot, v):
-    """``(d/dt J_I^b) v`` along ``zeta_dot``, exactly (closed form, ``dynamics.nominal``)."""
-    e = recursive.entries
-    sin, cos = recursive.trig(e(zeta))
-    return jnp.stack(fast.velocity_transform_rate_times(sin, cos, e(zeta_dot), e(v)), -1)
 
 
 def flat_fields(params, prefix: str = "") -> dict:

@@ -5,15 +5,16 @@ velocity transform ``J_I^b`` (2.12) on the floating base, and the torque
 
     M(zeta) a + C(zeta, xi) y + D + G + H_c                                      (2.38)
 
-(computed torque (3.33): ``y = xi``; the sliding-mode law (3.65): ``y = xi + s_n``). The
-dispatch is on the Python type of the model, which is static at trace time: a ``UVMSParams``
-takes the seed's scalar fast path (``dynamics.nominal``) exactly as before; a ``Model`` takes
-``dynamics.chain`` (``n_dof`` = 6 + n floating, n fixed).
+(computed torque (3.33): ``y = xi``; the sliding-mode law (3.65): ``y = xi + s_n``). Both
+come from ``dynamics.chain`` (``n_dof`` = 6 + n floating, n fixed), the seed's ``UVMSParams``
+as the seed model (``model.as_model``); the velocity transform is the floating base's closed
+form (``scalar``), so it needs only whether the base floats.
 
-C of a ``Model`` is the seed's definition, body by body (``dynamics.chain.nominal_torque``,
+C is the definition of ``jaxuvms.dynamics``, body by body (``dynamics.chain.nominal_torque``,
 one RNEA pass with the second velocity ``y``; at ``y = xi`` it is ``chain.inverse_dynamics``).
-Tested against the seed's ``nominal_torque`` on ``seed_model()`` and against
-``chain.inverse_dynamics`` (``tests/control/test_any_model.py``).
+Tested against the Jacobian path's matrix-vector torque ``body_terms.generalized_torque`` on
+the seed (``tests/dynamics/test_seed_path.py``) and against ``chain.inverse_dynamics``
+(``tests/control/test_any_model.py``).
 
 The task-space and force laws of Chapter 4 need the end-effector: its position ``x_e``, the
 Jacobian ``J`` of (4.4) and ``J_dot xi``, and ``M``, ``H`` of (4.1): the seed's
@@ -27,15 +28,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.control import interface as seed_terms
-from jaxuvms.dynamics import chain, recursive, seed_uvms
+from jaxuvms.dynamics import chain, seed_uvms
+from jaxuvms.dynamics import scalar as sc
 from jaxuvms.dynamics import end_effector_jacobian as seed_jacobian
 from jaxuvms.dynamics import end_effector_jacobian_dot_xi as seed_jacobian_dot_xi
 from jaxuvms.dynamics import end_effector_position as seed_position
 from jaxuvms.dynamics import mass_matrix as seed_mass_matrix
 from jaxuvms.dynamics import mass_matrix_and_bias as seed_mass_matrix_and_bias
-from jaxuvms.dynamics import nominal as fast
-from jaxuvms.dynamics.model import Model, field_shapes
+from jaxuvms.dynamics.model import Model, as_model, field_shapes
 
 SEED_N_DOF = 9
 
@@ -73,51 +73,49 @@ def check_model(name: str, model) -> None:
                 "give the fields a leading axis and jax.vmap over it)")
 
 
-def _seed_base(v):
-    """The first six entries of ``v`` as the seed's nine-entry list (joint entries zero)."""
-    e = recursive.entries(v[:6])
-    return e + [0.0 * e[0]] * 3
+def _base_trig(zeta):
+    """Sines and cosines of the floating base's Euler angles ``zeta[3:6]`` (lists of 3)."""
+    angles = [zeta[..., k] for k in range(3, 6)]
+    return [jnp.sin(a) for a in angles], [jnp.cos(a) for a in angles]
+
+
+def _entries(v):
+    return [v[..., k] for k in range(v.shape[-1])]
 
 
 def zeta_rate(nominal, zeta, xi):
     """``zeta_dot = (J_I^b)^-1 xi`` (2.11) on the floating base, ``xi`` on the joints (and for a
-    fixed base); without forming the inverse."""
-    if not is_model(nominal):
-        return seed_terms.zeta_rate(zeta, xi)
-    return chain.coordinate_rates(nominal, zeta, xi)
+    fixed base); without forming the inverse (``chain.coordinate_rates``)."""
+    return chain.coordinate_rates(as_model(nominal), zeta, xi)
 
 
 def velocity_transform_times(nominal, zeta, v):
-    """``J_I^b(zeta) v`` (2.12), closed form (``dynamics.nominal``): ``(R_I^B v_1, J_ab v_2)`` on
-    the floating base's six, identity on the joints and for a fixed base."""
-    if not is_model(nominal):
-        return seed_terms.velocity_transform_times(zeta, v)
+    """``J_I^b(zeta) v`` (2.12), closed form (``scalar.base_velocity_transform_times``):
+    ``(R_I^B v_1, J_ab v_2)`` on the floating base's six, identity on the joints and for a
+    fixed base."""
     if not n_base(nominal):
         return v
-    sin, cos = recursive.trig(_seed_base(zeta))
-    base = fast.velocity_transform_times(sin, cos, _seed_base(v))[:6]
-    return jnp.concatenate([jnp.stack(base, -1), v[6:]])
+    sin, cos = _base_trig(zeta)
+    base = sc.base_velocity_transform_times(sin, cos, _entries(v[..., :6]))
+    return jnp.concatenate([jnp.stack(base, -1), v[..., 6:]], -1)
 
 
 def velocity_transform_rate_times(nominal, zeta, zeta_dot, v):
-    """``(d/dt J_I^b) v`` along ``zeta_dot``, exactly (closed form, ``dynamics.nominal``); zero
-    on the joints and for a fixed base."""
-    if not is_model(nominal):
-        return seed_terms.velocity_transform_rate_times(zeta, zeta_dot, v)
+    """``(d/dt J_I^b) v`` along ``zeta_dot``, exactly (closed form,
+    ``scalar.base_velocity_transform_rate_times``); zero on the joints and for a fixed base."""
     if not n_base(nominal):
         return jnp.zeros_like(v)
-    sin, cos = recursive.trig(_seed_base(zeta))
-    base = fast.velocity_transform_rate_times(sin, cos, _seed_base(zeta_dot), _seed_base(v))[:6]
-    return jnp.concatenate([jnp.stack(base, -1), jnp.zeros_like(v[6:])])
+    sin, cos = _base_trig(zeta)
+    base = sc.base_velocity_transform_rate_times(sin, cos, _entries(zeta_dot[..., :6]),
+                                                 _entries(v[..., :6]))
+    return jnp.concatenate([jnp.stack(base, -1), jnp.zeros_like(v[..., 6:])], -1)
 
 
 def nominal_torque(nominal, zeta, xi, y, a):
-    """``M(zeta) a + C(zeta, xi) y + D + G + H_c`` (n_dof,) of the nominal model, one RNEA pass:
-    ``dynamics.nominal.nominal_torque`` for ``UVMSParams``, ``dynamics.chain.nominal_torque``
-    (the same C, two velocities) for a ``Model``."""
-    if not is_model(nominal):
-        return fast.nominal_torque(nominal, zeta, xi, y, a)
-    return chain.nominal_torque(nominal, zeta, xi, y, a)
+    """``M(zeta) a + C(zeta, xi) y + D + G + H_c`` (n_dof,) of the nominal model, one RNEA pass
+    with two velocities (``dynamics.chain.nominal_torque``; the seed's ``UVMSParams`` as the
+    seed model, ``as_model``)."""
+    return chain.nominal_torque(as_model(nominal), zeta, xi, y, a)
 
 
 def mass_matrix(nominal, zeta) -> jax.Array:

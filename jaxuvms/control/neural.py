@@ -9,9 +9,9 @@ With the transformed model (2.42)-(2.43), ``M_I = M J``, ``C_I = M J_dot + C J``
 ``e = zeta_d - zeta`` (3.34). ``C_I zeta_dot = M J_dot zeta_dot + C xi``, so tau is
 ``M (J a + J_dot zeta_dot) + h_bias(zeta, xi)`` with ``a`` the commanded acceleration and
 ``h_bias = C xi + D + G`` from the nominal model: one inverse-dynamics (RNEA) pass,
-``model_terms.nominal_torque`` (the seed's ``dynamics.nominal`` for ``UVMSParams``, the RNEA of
-``dynamics.chain`` for a ``Model``), with ``J a``, ``J_dot zeta_dot`` in closed form (on a
-floating base's six coordinates; identity on the joints and for a fixed base). P is
+``model_terms.nominal_torque`` (the RNEA of ``dynamics.chain``), with ``J a``,
+``J_dot zeta_dot`` in closed form (on a floating base's six coordinates; identity on the
+joints and for a fixed base). P is
 block-wise from the gains (one 3x3 block per coordinate, SPEC section 5); the law needs its
 last rows only, in closed form (``lyapunov.pid_lyapunov_last_row``), differentiably.
 """

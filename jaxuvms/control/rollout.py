@@ -3,16 +3,17 @@
 One ``lax.scan`` at ``dt`` (1 ms by default). Step ``k`` (integer, ``t = k dt``):
   1. ``reference(k, dt)`` gives ``zeta_d`` and its derivatives;
   2. the controller maps the measured ``(zeta, xi)`` to ``tau`` and its next state;
-  3. the plant advances by ``dynamics.step`` with ``tau`` held over the step;
+  3. the plant advances by ``dynamics.chain.step`` with ``tau`` held over the step;
   4. the metrics of step k (error ``e_k = zeta_d(t_k) - zeta_k``, effort ``tau_k``) are added.
 ISE, IAE (left Riemann sums ``sum_k e_k^2 dt``, ``sum_k |e_k| dt``, SPEC section 8), max |e| and
 the RMS effort accumulate in the carry, so nothing of length ``n_steps`` is stored; samples are
 kept every ``decimation`` steps (sample j is the state at step ``j * decimation`` and the input
 applied there).
 
-Plant and nominal are each the seed's ``UVMSParams`` (the scalar fast path ``dynamics.step``,
-unchanged) or a ``dynamics.model.Model`` of any structure (``dynamics.chain.step``); the choice
-is the Python type, static at trace time. Vectors have the plant's ``n_dof`` entries (9 for the
+Plant and nominal are each the seed's ``UVMSParams`` or a ``dynamics.model.Model`` of any
+structure; the plant is stepped by ``dynamics.chain.step`` (the seed's ``UVMSParams`` as the
+seed model, ``model.as_model``), and what else differs (the controllers' model terms, the
+outputs) is chosen by the Python type, static at trace time. Vectors have the plant's ``n_dof`` entries (9 for the
 seed; 6 + n for a floating base, n for a fixed one) and the nominal's must agree.
 
 A step whose new plant state is invalid (``state_is_valid`` with bound ``max_abs`` and the step
@@ -64,8 +65,8 @@ from jaxuvms.control.model_terms import (
     n_dof,
 )
 from jaxuvms.control.references import joint_task, step_time
-from jaxuvms.dynamics import DEFAULT_DT, State, chain, checks, state_is_valid, step
-from jaxuvms.dynamics.recursive import param_entries
+from jaxuvms.dynamics import DEFAULT_DT, State, chain, checks
+from jaxuvms.dynamics.model import as_model
 
 DEFAULT_MAX_ABS = 1e3  # bound on |zeta| and |xi| entries beyond which a member counts as diverged
 CHECKPOINTS = (False, True, "sample")  # closed_loop's checkpoint: none, two-level, per sample
@@ -190,22 +191,14 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
     measures = contact is not None and "f_contact" in inspect.signature(
         controller.update).parameters
 
-    if is_model(plant):
-        plant_entries = chain.entries(plant)  # split once, not at every step
+    # the seed's UVMSParams as the seed model; converted and split once, not at every step
+    plant_entries = chain.entries(as_model(plant))
 
-        def advance(state, tau, f_ee):
-            return chain.step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
+    def advance(state, tau, f_ee):
+        return chain.step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
 
-        def is_valid(state):
-            return chain.state_is_valid(plant, state, max_abs, dt)
-    else:
-        plant_entries = param_entries(plant)  # sliced once, not at every step
-
-        def advance(state, tau, f_ee):
-            return step(plant_entries, state, tau, dt, f_ee=f_ee, method=method)
-
-        def is_valid(state):
-            return state_is_valid(state, max_abs, dt)
+    def is_valid(state):
+        return chain.state_is_valid(plant_entries, state, max_abs, dt)
 
     def one(carry, k):
         state, cstate, acc, alive = carry

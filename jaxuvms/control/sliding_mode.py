@@ -16,8 +16,8 @@ Inner (velocity) loop, with the SPEC correction of (3.60): ``omega_e = omega_d -
 ``omega_d_dot`` is the exact time derivative of ``omega_d`` along the measured state (J_I^b and
 its rate in closed form, forward mode through the saturation and the reference), not a finite
 difference. The nominal-model terms of (3.65) are one RNEA pass (``model_terms.nominal_torque``:
-``dynamics.nominal`` for the seed's ``UVMSParams``, a two-velocity RNEA of ``dynamics.chain``
-for a ``Model``; ``J_I^b`` on a floating base's six coordinates only). The
+a two-velocity RNEA of ``dynamics.chain``; ``J_I^b`` on a floating base's six coordinates
+only). The
 switching law is ``sign`` (``DL``, as printed) or ``tanh(s / eps)`` (``DL_SMOOTH``, for
 gradients).
 Default ``mu = 50``, not the printed 150, which limit-cycles at 1 kHz (SPEC section 5).

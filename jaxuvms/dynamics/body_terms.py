@@ -7,8 +7,8 @@ inertia ``M_i = M_RB,i + M_A,i``. A wrench ``w_i`` on body ``i`` is the generali
 (2.13)-(2.14) with the added-mass terms (2.19)-(2.21), damping (2.28)-(2.32) and restoring
 (2.36) in matrix-vector form: the Jacobian path's inverse dynamics, without forming ``M`` or
 ``C``. ``dynamics`` builds its matrices (``mass_matrix``, ``coriolis_matrix``, ...) on these
-terms; the scalar fast paths (``recursive``, ``nominal``) differentiate ``generalized_torque``
-in their derivative rules. Units SI: m, rad, kg, N, N m.
+terms, and the tests hold the generic dynamics (``chain``) on the seed model to them. Units
+SI: m, rad, kg, N, N m.
 """
 
 from __future__ import annotations

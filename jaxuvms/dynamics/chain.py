@@ -29,10 +29,11 @@ order ``[v; w]`` (linear first, as Fossen) at each body-frame origin:
     entries ``f_0`` (2.27);
   * ``M`` from composite inertias ``I^c_p += X_i^T I^c_i X_i`` (CRBA), added mass inside every
     body's inertia (never a force from a differenced acceleration).
-Written as scalar arithmetic, as the seed's fast path (``recursive``, ``scalar``): every
-3-vector, 3x3 matrix, twist, wrench and block spatial inertia is a Python tuple of JAX
-scalars, so that under ``vmap`` each scalar is one contiguous array over the batch and the
-algorithm is elementwise arithmetic XLA fuses, not small strided 3x3 and 6x6 contractions. The
+Written as scalar arithmetic (with the kernels of ``scalar``): every 3-vector, 3x3 matrix,
+twist, wrench and block spatial inertia is a Python tuple of JAX scalars, so that under
+``vmap`` each scalar is one contiguous array over the batch and the algorithm is elementwise
+arithmetic XLA fuses, not small strided 3x3 and 6x6 contractions (SPEC section 9; under
+``vmap`` a 3x3 product is a batched dot kernel of its own). The
 static structure is resolved at trace time: structural zeros and ones are Python floats that
 cost nothing (``_prod``, ``_sum``): a joint about a coordinate axis (``Joint.coordinate_axis``)
 rotates by ``Rx``/``Ry``/``Rz`` with their zeros, its ``S`` reads one component, a fixed base
@@ -45,9 +46,10 @@ kinematics, twists, body wrenches, composite inertias, M) is stored once (``_cut
 XLA:CPU does not recompute it inside every consumer. Every number stays a traced leaf of
 ``ModelParams``. ``mass_matrix_and_bias`` runs the CRBA and the RNEA on one forward kinematics
 (``forward_dynamics``, ``step`` and the bench arm's servo substep use it). XLA's FLOP count and
-the time per member-step against the fast path: ``benchmarks/README.md``, "Generic dynamics".
+the time per member-step against the seed's former fast path: ``benchmarks/README.md``,
+"Generic dynamics".
 Derivatives of the forward dynamics: the analytical rule ``d xi_dot = M^-1 (d tau - dID)``
-(``_xi_dot_jvp``, as the fast path's ``recursive``), ``dID`` forward mode through this module's
+(``_xi_dot_jvp``), ``dID`` forward mode through this module's
 RNEA; everything else is differentiated as written (``tests/dynamics/test_chain_derivatives.py``
 pins the rule to autodiff of ``M^-1 (tau - h)``).
 
@@ -73,7 +75,6 @@ from jaxuvms.dynamics import checks
 from jaxuvms.dynamics import scalar as sc
 from jaxuvms.dynamics.kinematics import body_to_inertial_rotation
 from jaxuvms.dynamics.model import Model, ModelParams, Structure
-from jaxuvms.dynamics.recursive import jvp_of_perturbed
 from jaxuvms.dynamics.spatial import (
     cholesky_factor_entries,
     cholesky_solve_factored,
@@ -612,7 +613,8 @@ def nominal_torque(model: Model, zeta, xi, y, a):
     """``M(zeta) a + C(zeta, xi) y + D + G + H_c`` (n_dof,), one RNEA pass with two velocities
     (what the computed-torque (3.33) and sliding-mode (3.65) laws need, ``y = xi + s_n``).
 
-    ``C`` is the seed's definition body by body (``dynamics.nominal``): with ``u_i = J_i y`` and
+    ``C`` is the definition of ``jaxuvms.dynamics`` body by body (``dynamics.coriolis_matrix``,
+    so that ``M_dot - 2C`` is skew): with ``u_i = J_i y`` and
     ``alpha_i = J_i a + J_i_dot y`` body ``i`` contributes ``M_i alpha_i + C_RB(nu_i) u_i +
     C_A(nu_r,i) (u_i - nu_c,i) + M_A,i (w_i x v_c,i, 0) + d_i + g_i``: the body wrench at
     ``(nu_i, alpha_i)`` plus ``(u_i - nu_i) x* (M_RB,i nu_i + M_A,i nu_r,i)`` (Fossen's
@@ -741,8 +743,32 @@ def _inverse(model: Model, zeta, xi, acc, f_ee):
     return tau
 
 
+def jvp_of_perturbed(fn, primals, tangents):
+    """``jax.jvp(fn, primals, tangents)[1]`` over only the arguments whose tangents are not
+    all symbolic zeros (a ``custom_jvp`` rule registered with ``symbolic_zeros=True``); the
+    others are held constant, so no work is spent on their zero tangents. Zero leaves of a
+    perturbed argument are made dense. ``None`` when nothing is perturbed."""
+    def is_zero(t):
+        return isinstance(t, SymbolicZero)
+
+    live = [i for i, t in enumerate(tangents)
+            if not all(map(is_zero, jax.tree_util.tree_leaves(t, is_leaf=is_zero)))]
+    if not live:
+        return None
+
+    def restricted(*args):
+        full = list(primals)
+        for i, a in zip(live, args):
+            full[i] = a
+        return fn(*full)
+
+    dense = [jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype) if is_zero(t) else t,
+                                    tangents[i], is_leaf=is_zero) for i in live]
+    return jax.jvp(restricted, tuple(primals[i] for i in live), tuple(dense))[1]
+
+
 def _xi_dot_jvp(primals, tangents):
-    """The rule of ``recursive``'s fast path (Carpentier and Mansard, RSS 2018): from
+    """The analytical rule of forward dynamics (Carpentier and Mansard, RSS 2018): from
     ``ID(zeta, xi, xi_dot) = tau``, ``d xi_dot = M^-1 (d tau - dID)`` with ``dID`` the
     derivative of ``ID`` at fixed ``acc = xi_dot``, here forward mode through this module's
     RNEA (``_inverse``), solved with the Cholesky factor of the primal solve: reverse mode then
@@ -822,8 +848,8 @@ def state_derivative(model: Model, state: State, tau, f_ee=None) -> State:
 def step(model: Model, state: State, tau, dt=DEFAULT_DT, f_ee=None,
          method: str = "rk4") -> State:
     """Advance ``state`` by ``dt`` seconds with ``tau`` (and the inertial tool force ``f_ee``,
-    optional (3,) N) held constant (zero-order hold), as
-    ``integrator.step`` does for the seed: ``"rk4"`` (classical Runge-Kutta, the four stages as
+    optional (3,) N) held constant (zero-order hold) (``integrator.step`` calls it for the
+    seed's ``UVMSParams``): ``"rk4"`` (classical Runge-Kutta, the four stages as
     a ``lax.scan``) or ``"semi_implicit_euler"`` (``xi`` first, then ``zeta`` with the new
     ``xi``). Jitted; one member (vmap for a batch). ``dt`` must be finite and > 0 when it is a
     Python or NumPy number."""

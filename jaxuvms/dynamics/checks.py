@@ -48,8 +48,9 @@ def state(name: str, value, batched: bool = False) -> None:
 
 def params(name: str, value) -> None:
     """Every field of a ``UVMSParams`` has exactly its own shape (``FIELD_SHAPES``): a
-    parameter ensemble is run by ``vmap`` over a leading axis, never passed whole.
-    (``recursive.ParamEntries``, made from checked parameters inside a loop, pass unchecked.)"""
+    parameter ensemble is run by ``vmap`` over a leading axis, never passed whole. (The seed
+    ``Model`` of ``model.as_model``, made from checked parameters before a loop, passes
+    unchecked.)"""
     if not isinstance(value, UVMSParams):
         return
     for field, shape in FIELD_SHAPES.items():

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import checks, recursive
+from jaxuvms.dynamics import checks
 from jaxuvms.dynamics import hydrodynamics as hydro
 from jaxuvms.dynamics.body_terms import (
     body_state,
@@ -34,6 +34,7 @@ from jaxuvms.dynamics.body_terms import (
     generalized,
     rigid_inertia,
 )
+from jaxuvms.dynamics.integrator import State, state_derivative
 from jaxuvms.dynamics.kinematics import body_jacobians, body_rotations
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.spatial import coriolis_from_inertia, spatial_force_cross
@@ -148,12 +149,12 @@ def forward_dynamics(params: UVMSParams, zeta, xi, tau, f_ee=None):
     with shared parameters; any other shape raises ``ValueError`` naming the argument (the
     other functions here take one (9,) state: vmap them for a batch).
 
-    Evaluated by the composite-rigid-body algorithm and recursive Newton-Euler in scalar form
-    (``jaxuvms.dynamics.recursive``, the fast path of ``step``); it equals
-    ``cholesky_solve(M, tau + J_e^T f_ee - h)`` with ``M, h = mass_matrix_and_bias(...)``
-    to rounding (tests/dynamics/test_recursive.py).
+    Evaluated by ``chain`` on the seed model (``integrator.state_derivative``: composite-rigid-
+    body algorithm and recursive Newton-Euler in scalar form); it equals
+    ``solve(M, tau + J_e^T f_ee - h)`` with ``M, h = mass_matrix_and_bias(...)`` of this
+    module's Jacobian path to rounding (tests/dynamics/test_seed_path.py).
     """
-    return recursive.forward_dynamics(params, zeta, xi, tau, f_ee)
+    return state_derivative(params, State(zeta, xi), tau, f_ee).xi
 
 
 def inverse_dynamics(params: UVMSParams, zeta, xi, xi_dot):

@@ -1,13 +1,14 @@
-"""Time stepping of (2.38): the plant state, one integrator step, and an open-loop rollout.
+"""Time stepping of the seed's ``UVMSParams``: ``state_derivative``, ``step``, ``rollout``.
 
-``zeta_dot = (J_I^b)^-1 xi`` (2.11) and ``xi_dot`` from ``forward_dynamics``. The input is held
-constant over a step (zero-order hold, as a sampled controller applies it).
-
-Two schemes, chosen by a static argument:
-  ``"rk4"`` (default): classical Runge-Kutta, four dynamics evaluations per step; energy drift
-     without water, gravity and input stays below 1e-9 relative over 10 s at 1 kHz.
-  ``"semi_implicit_euler"``: ``xi`` first, then ``zeta`` with the new ``xi``; one evaluation
-     per step, symplectic only for separable systems, so energy oscillates at O(dt).
+The dissertation's UVMS is one model among others (``model.SEED_STRUCTURE``): these entry
+points take its parameters ``UVMSParams``, convert them to that model's ``ModelParams``
+(``model.seed_model_params``, differentiable and batchable like every field) and run the
+generic dynamics ``chain`` on it, so the seed and any other model share one implementation
+(RNEA and CRBA in scalar form; ``chain``'s docstring). What they add to ``chain``'s functions
+is the seed's calling convention: states (9,) or with leading batch axes (..., 9) evaluated
+elementwise with shared parameters, and the argument checks of ``checks`` naming the seed's
+coordinates. The schemes (``"rk4"``, ``"semi_implicit_euler"``), ``State`` and ``Rollout``
+are ``stepping``'s.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from jaxuvms.dynamics import checks, recursive
+from jaxuvms.dynamics import chain, checks
+from jaxuvms.dynamics.model import as_model
 from jaxuvms.dynamics.params import UVMSParams
 from jaxuvms.dynamics.stepping import (
     DEFAULT_DT,
@@ -25,29 +27,42 @@ from jaxuvms.dynamics.stepping import (
     Rollout,
     State,
     floating_state_is_valid,
-    rk4,
     scan_rollout,
 )
+
+__all__ = ["DEFAULT_DT", "METHODS", "Rollout", "State", "rollout", "state_derivative",
+           "state_is_valid", "step"]
+
+
+def _members(fn, params, zeta, xi, tau, f_ee):
+    """``fn(model, zeta, xi, tau, f_ee)`` of one member, over the leading batch axes of the
+    (..., 9) arguments (broadcast against each other), with ``params`` shared."""
+    model = as_model(params)
+    if f_ee is None:
+        return jnp.vectorize(lambda z, x, t: fn(model, z, x, t, None),
+                             signature="(n),(n),(n)->(n),(n)")(zeta, xi, tau)
+    return jnp.vectorize(lambda z, x, t, f: fn(model, z, x, t, f),
+                         signature="(n),(n),(n),(k)->(n),(n)")(zeta, xi, tau, f_ee)
+
+
+def _derivative(model, zeta, xi, tau, f_ee):
+    out = chain.state_derivative(model, State(zeta, xi), tau, f_ee)
+    return out.zeta, out.xi
 
 
 @jax.jit
 def state_derivative(params: UVMSParams, state: State, tau, f_ee=None) -> State:
-    """(zeta_dot, xi_dot)."""
+    """``(zeta_dot, xi_dot)`` of (2.11) and (2.38), ``f_ee`` an optional inertial force (3,)
+    on the end-effector; arguments (9,) or (..., 9) (``f_ee`` (..., 3))."""
     checks.inputs(params, state.zeta, state.xi, tau, f_ee)
-    f_ee = None if f_ee is None else recursive.entries(f_ee)
-    zeta_dot, xi_dot = recursive.derivative(params, recursive.entries(state.zeta),
-                                            recursive.entries(state.xi),
-                                            recursive.entries(tau), f_ee)
-    return State(jnp.stack(zeta_dot, -1), jnp.stack(xi_dot, -1))
+    return State(*_members(_derivative, params, state.zeta, state.xi, tau, f_ee))
 
 
 def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
          method: str = "rk4") -> State:
-    """Advance the plant by ``dt`` seconds with ``tau`` (and ``f_ee``) held constant.
-
-    The stages work on the state's scalars (``recursive.derivative``), so under ``vmap`` the
-    whole step is elementwise arithmetic over the batch. ``params``: ``UVMSParams`` or its
-    ``recursive.param_entries`` (what a loop over steps passes, converted once before it).
+    """Advance the plant by ``dt`` seconds with ``tau`` (and ``f_ee``) held constant
+    (``chain.step`` on the seed model). ``params``: ``UVMSParams``, or the seed ``Model`` of
+    ``model.as_model`` (what a loop over steps passes, converted once before it).
     ``state.zeta``, ``state.xi`` and ``tau`` are (9,) or (..., 9), ``f_ee`` (3,) or (..., 3);
     other shapes raise ``ValueError`` naming the argument. ``dt`` must be finite and > 0 when
     it is a Python or NumPy number; a JAX array or traced ``dt`` is not checked.
@@ -60,33 +75,22 @@ def step(params: UVMSParams, state: State, tau, dt=DEFAULT_DT, f_ee=None,
 
 @functools.partial(jax.jit, static_argnames=("method",))
 def _step(params, state, tau, dt, f_ee, method):
-    """``step``, jitted: compiled once per shape (also when called eagerly, op by op the
-    scalar form would dispatch thousands of tiny operations), inlined when traced."""
+    """``step``, jitted: compiled once per shape, inlined when traced."""
     checks.inputs(params, state.zeta, state.xi, tau, f_ee)
-    params = recursive.param_entries(params)  # sliced once per step, not per stage
-    tau = recursive.entries(tau)
-    f_ee = None if f_ee is None else recursive.entries(f_ee)
-    zeta, xi = recursive.entries(state.zeta), recursive.entries(state.xi)
 
-    def f(z, x):
-        return recursive.derivative(params, z, x, tau, f_ee)
+    def one(model, zeta, xi, tau, f_ee):
+        new = chain.step(model, State(zeta, xi), tau, dt, f_ee=f_ee, method=method)
+        return new.zeta, new.xi
 
-    if method == "rk4":
-        y = zeta + xi
+    return State(*_members(one, params, state.zeta, state.xi, tau, f_ee))
 
-        def f_y(y_s):
-            k_z, k_x = f(y_s[:9], y_s[9:])
-            return list(k_z) + list(k_x)
 
-        new = rk4(f_y, y, dt, state.xi.dtype)
-        return State(jnp.stack(new[:9], -1), jnp.stack(new[9:], -1))
-    # semi-implicit Euler: xi first, then zeta with the new xi
-    xi_dot = f(zeta, xi)[1]
-    xi_new = [x + dt * a for x, a in zip(xi, xi_dot)]
-    sin, cos = recursive.trig(zeta)
-    zeta_dot = recursive.coordinate_rates(xi_new, sin, cos)
-    return State(jnp.stack([z + dt * r for z, r in zip(zeta, zeta_dot)], -1),
-                 jnp.stack(xi_new, -1))
+def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
+    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
+    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
+    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
+    cannot resolve)."""
+    return floating_state_is_valid(state, max_abs, dt)
 
 
 def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
@@ -104,17 +108,11 @@ def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
     Python or NumPy number (a JAX array or traced ``dt`` is not checked). Bad arguments raise
     ``ValueError`` naming them.
     """
+    if method not in METHODS:
+        raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
     checks.step_size(dt)
     return _rollout(params, state0, tau, n_steps=n_steps, dt=dt, decimation=decimation,
                     method=method)
-
-
-def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
-    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
-    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
-    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
-    cannot resolve)."""
-    return floating_state_is_valid(state, max_abs, dt)
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "decimation", "method"))
@@ -124,9 +122,6 @@ def _rollout(params, state0, tau, n_steps, dt, decimation, method):
     checks.params("params", params)
     checks.state("state0", state0)
     checks.vector("tau", tau, 9, checks.TAU)
-
-    entries = recursive.param_entries(params)  # sliced once, not at every step
-    return scan_rollout(lambda state: step(entries, state, tau, dt, method=method),
+    model = chain.entries(as_model(params))  # converted and split once, not at every step
+    return scan_rollout(lambda state: chain.step(model, state, tau, dt, method=method),
                         lambda state: state_is_valid(state, dt=dt), state0, n_steps, decimation)
-
-

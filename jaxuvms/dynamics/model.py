@@ -558,6 +558,16 @@ def seed_model_params(p: UVMSParams) -> ModelParams:
     )
 
 
+def as_model(params) -> Model:
+    """The seed model with the parameters ``params`` (``UVMSParams``, traceable, not validated:
+    ``seed_model_params``); a ``Model`` unchanged. The seed's ``UVMSParams`` entry points
+    (``integrator.step``, ``dynamics.forward_dynamics``, the controllers' nominal model) run
+    ``chain`` on it; convert once before a loop over steps."""
+    if isinstance(params, Model):
+        return params
+    return Model(SEED_STRUCTURE, seed_model_params(params))
+
+
 def seed_model(dtype=None) -> Model:
     """The dissertation's UVMS (``params.seed_uvms``: Tables 3.1-3.2) as a validated Model."""
     params = seed_model_params(seed_uvms(dtype))

@@ -1,16 +1,12 @@
-"""Scalar kernels of the seed's fast paths (``recursive``: CRBA + RNEA; ``nominal``: RNEA of
-the controllers' nominal model), shared by both.
+"""Scalar kernels of the generic dynamics (``chain``) and the controllers' model terms.
 
 Every quantity is a Python tuple of JAX scalars: a 3-vector ``(x, y, z)``, a 3x3 matrix as a
-tuple of rows, a spatial motion vector ``(v, w)`` or force ``(f, n)`` (Plucker coordinates in
-the vehicle frame at the vehicle origin, ``recursive``'s module docstring), a 6x6 inertia as
-``((a, k), c)`` 3x3 blocks with ``k^T`` implied below the diagonal. Under ``vmap`` each scalar
-is one array over the batch, so these kernels are elementwise arithmetic that XLA fuses
-(SPEC section 9). Also the stage cut ``materialize`` that keeps XLA:CPU from recomputing a
-stage in every consumer, the body loads of Chapter 2 (damping (2.28), cross-flow drag
-(2.29)-(2.32), restoring (2.36)) on one body, and the vehicle's rotation (the transpose of
-``R_I^B``, (2.3)) and the arm's frames as ``kinematics`` defines them. Units are SI
-throughout (m, rad, kg, N, N m).
+tuple of rows, a 6x6 inertia as ``((a, k), c)`` 3x3 blocks with ``k^T`` implied below the
+diagonal. Under ``vmap`` each scalar is one array over the batch, so these kernels are
+elementwise arithmetic that XLA fuses (SPEC section 9). Also the stage cut ``materialize``
+that keeps XLA:CPU from recomputing a stage in every consumer, and the floating base's
+kinematics on scalars: the vehicle's rotation (the transpose of ``R_I^B``, (2.3)), ``J_I^b``
+of (2.12), its inverse (2.11) and its rate. Units are SI throughout (m, rad, kg, N, N m).
 """
 
 from __future__ import annotations
@@ -19,7 +15,6 @@ import jax
 import jax.numpy as jnp
 
 from jaxuvms.dynamics.kinematics import GIMBAL_LOCK_COS
-from jaxuvms.dynamics.params import UVMSParams
 
 
 def materialize(x, one, stage):
@@ -107,55 +102,9 @@ def congruence(r, m):
     return mm(mm(r, m), transpose(r))
 
 
-def matrix(arr):
-    """A (3, 3) array (or nested tuples) as a 3x3 matrix of scalars."""
-    return tuple(tuple(arr[i][j] for j in range(3)) for i in range(3))
-
-
-def vector(arr):
-    """A (3,) array (or tuple) as a 3-vector of scalars."""
-    return (arr[0], arr[1], arr[2])
-
-
-def sym_block(arr6, r0, c0):
-    """3x3 block of a 6x6 inertia from its lower triangle (the reference reads the same)."""
-    return tuple(
-        tuple(arr6[max(r0 + i, c0 + j)][min(r0 + i, c0 + j)] for j in range(3)) for i in range(3)
-    )
-
-
 # ---------------------------------------------------------------------------------------------
-# spatial algebra at the vehicle origin
+# spatial inertias in block form
 # ---------------------------------------------------------------------------------------------
-
-
-def motion_cross(a, b):
-    """``a x b`` of two motion vectors ``(v, w)``: ``(w_a x v_b + v_a x w_b, w_a x w_b)``."""
-    return (add(cross(a[1], b[0]), cross(a[0], b[1])), cross(a[1], b[1]))
-
-
-def to_body(rot, com, m):
-    """``X_i m``: motion vector at the vehicle origin -> body frame at the centre ``com``."""
-    v, w = m
-    return (mtv(rot, add(v, cross(w, com))), mtv(rot, w))
-
-
-def from_body(rot, com, f):
-    """``X_i^T f``: body-frame wrench at the centre -> vehicle frame at the origin."""
-    force = mv(rot, f[0])
-    return (force, add(mv(rot, f[1]), cross(com, force)))
-
-
-def spatial_dot(s, f):
-    """``s . f``: a motion vector times a force (the power, W, of ``f`` along ``s``)."""
-    return dot(s[0], f[0]) + dot(s[1], f[1])
-
-
-def inertia_times(i6, m):
-    """A 6x6 inertia ``((a, k), (k^T, c))`` (3x3 blocks) times a motion vector."""
-    (a, k), c = i6[0], i6[1]
-    v, w = m
-    return (add(mv(a, v), mv(k, w)), add(mtv(k, v), mv(c, w)))
 
 
 def inertia_add(x, y):
@@ -194,37 +143,8 @@ def inertia_to_vehicle(rot, com, a, b, c, one):
 
 
 # ---------------------------------------------------------------------------------------------
-# one body's loads, and the kinematics
+# the floating base's kinematics
 # ---------------------------------------------------------------------------------------------
-
-
-def add_loads(p: UVMSParams, i, wrench, v_r, w, down):
-    """``wrench`` plus body ``i``'s damping (vehicle, ``i = 0``) or drag (link ``i``) and
-    restoring terms, body frame at the centre; ``v_r`` the linear velocity relative to the
-    current and ``w`` the angular velocity (body frame), ``down`` the inertial z axis in the
-    body frame."""
-    force, moment = wrench
-    # damping (2.28) / cross-flow drag (2.29)-(2.32), on the relative velocity
-    if i == 0:
-        d1, d2 = p.linear_damping, p.quadratic_damping
-        rel = v_r + w
-        damp = tuple((d1[k] + d2[k] * jnp.abs(rel[k])) * rel[k] for k in range(6))
-        force, moment = add(force, damp[:3]), add(moment, damp[3:])
-    else:
-        link = i - 1
-        # normal velocity: the axial component (link 1: z, links 2-3: x) removed, LINK_AXIS
-        normal = (0, 1) if link == 0 else (1, 2)
-        k = 0.5 * p.rho * p.drag_coefficient[link] * p.drag_width[link] * p.link_length[link]
-        sq = v_r[normal[0]] ** 2 + v_r[normal[1]] ** 2
-        positive = sq > 0  # safe_norm: zero gradient, not NaN, at rest
-        ks = k * jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
-        force = tuple(force[n] + ks * v_r[n] if n in normal else force[n] for n in range(3))
-    # restoring (2.36): weight at the centre of mass, buoyancy at the centre of buoyancy
-    weight = p.mass[i] * p.gravity
-    buoy = p.rho * p.volume[i] * p.gravity
-    force = sub(force, scale(weight - buoy, down))
-    moment = add(moment, cross(vector(p.buoyancy_offset[i]), scale(buoy, down)))
-    return force, moment
 
 
 def vehicle_rotation(sin, cos):
@@ -254,30 +174,30 @@ def base_rates(sin, cos, xi):
     return list(eta1) + list(eta2)
 
 
-def arm(p: UVMSParams, sin, cos):
-    """Rotations (link frame -> vehicle frame), centres, joint motion vectors, tip.
+def base_velocity_transform_times(sin, cos, v):
+    """The floating base's block of ``J_I^b(zeta) v`` (2.12), ``(R_I^B v_1, J_ab v_2)`` (a list
+    of 6), from a list ``v`` of (at least) 6 and the sines/cosines of ``[phi theta psi ...]``
+    (``J_I^b`` is the identity on the joints)."""
+    r_v = vehicle_rotation(sin, cos)
+    sf, st, cf, ct = sin[0], sin[1], cos[0], cos[1]
+    lin = mtv(r_v, (v[0], v[1], v[2]))
+    ang = (v[3] - st * v[5], cf * v[4] + ct * sf * v[5], -sf * v[4] + ct * cf * v[5])  # (2.5)
+    return list(lin) + list(ang)
 
-    As ``kinematics.arm_chain``: ``R_1 = R_0 Rz(q1)``, ``R_2 = R_1 Ry(q2 - pi/2)``,
-    ``R_3 = R_2 Ry(q3)``; with ``Ry(q2 - pi/2)`` columns ``(s2, 0, c2)``, ``(0, 1, 0)``,
-    ``(-c2, 0, s2)``.
+
+def base_velocity_transform_rate_times(sin, cos, zeta_dot, v):
+    """The floating base's block of ``(d/dt J_I^b) v`` along ``zeta_dot`` (lists of at least 6;
+    a list of 6), as ``jax.jvp`` of ``J_I^b`` gives it (zero on the joints).
+
+    ``d(R_I^B)/dt = -S(omega) R_I^B`` with ``omega = J_ab eta2_dot``; ``J_ab`` differentiated in
+    ``phi``, ``theta``; the joint block is constant.
     """
-    s1, s2, s3 = sin[3], sin[4], sin[5]
-    c1, c2, c3 = cos[3], cos[4], cos[5]
-    r0 = transpose(matrix(p.base_rotation))  # columns of R_0
-    l1, l2, l3 = p.link_length[0], p.link_length[1], p.link_length[2]
-    x1 = add(scale(c1, r0[0]), scale(s1, r0[1]))
-    y1 = sub(scale(c1, r0[1]), scale(s1, r0[0]))
-    z1 = r0[2]
-    x2 = add(scale(s2, x1), scale(c2, z1))
-    z2 = sub(scale(s2, z1), scale(c2, x1))
-    x3 = sub(scale(c3, x2), scale(s3, z2))
-    z3 = add(scale(s3, x2), scale(c3, z2))
-    rot = [transpose((x1, y1, z1)), transpose((x2, y1, z2)), transpose((x3, y1, z3))]
-    o1 = vector(p.base_position)
-    o2 = add(o1, scale(l1, z1))
-    o3 = add(o2, scale(l2, x2))
-    com = [add(o1, scale(0.5 * l1, z1)), add(o2, scale(0.5 * l2, x2)),
-           add(o3, scale(0.5 * l3, x3))]
-    axes = [z1, y1, y1]
-    joints = [(cross(o, a), a) for o, a in zip((o1, o2, o3), axes)]
-    return rot, com, joints, add(o3, scale(l3, x3))
+    r_v = vehicle_rotation(sin, cos)
+    sf, st, cf, ct = sin[0], sin[1], cos[0], cos[1]
+    dphi, dtheta, dpsi = zeta_dot[3], zeta_dot[4], zeta_dot[5]
+    omega = (dphi - st * dpsi, cf * dtheta + ct * sf * dpsi, -sf * dtheta + ct * cf * dpsi)
+    lin = cross(mtv(r_v, (v[0], v[1], v[2])), omega)
+    ang = (-ct * dtheta * v[5],
+           -sf * dphi * v[4] + (ct * cf * dphi - st * sf * dtheta) * v[5],
+           -cf * dphi * v[4] - (ct * sf * dphi + st * cf * dtheta) * v[5])
+    return list(lin) + list(ang)

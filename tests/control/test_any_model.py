@@ -1,8 +1,9 @@
 """The joint-space controllers and the closed loop on any Model (issue 15, item 4).
 
-Independent references: the seed's scalar fast path (``dynamics.nominal``, ``dynamics.step``)
-for ``seed_model()``, ``dynamics.chain.inverse_dynamics`` for the two-velocity RNEA at
-``y = xi``, ``joint_task`` for the hold-and-sway reference on the seed, forward-mode
+Independent references: the Jacobian path (``body_terms.generalized_torque``,
+``kinematics``) for ``seed_model()``, the joint-task ISE recorded with the seed's former scalar
+fast path (``tests/data/joint_task_ise.json``), ``dynamics.chain.inverse_dynamics`` for the
+two-velocity RNEA at ``y = xi``, ``joint_task`` for the hold-and-sway reference on the seed, forward-mode
 derivatives for its rates, central differences for a gradient. Compiling a closed loop of a
 Model takes tens of seconds on a loaded core, so the rollouts are ``slow``.
 """
@@ -29,15 +30,23 @@ def _random(rng, n, scale=0.4):
 
 
 @pytest.mark.slow
-def test_model_terms_equal_the_seeds_on_the_seed_model(rng):
-    """C(zeta, xi) y of the seed's definition (y != xi), J_I^b, its rate and (J_I^b)^-1."""
+def test_model_terms_equal_the_jacobian_path_on_the_seed_model(rng):
+    """C(zeta, xi) y of the seed's definition (y != xi), J_I^b, its rate and (J_I^b)^-1 of
+    ``seed_model()`` (and of the seed's ``UVMSParams``) against the Jacobian path."""
+    from jaxuvms.dynamics.body_terms import generalized_torque
+    from jaxuvms.dynamics.kinematics import coordinate_rates, velocity_transform
+
     model, seed = seed_model(), seed_uvms()
     zeta, xi, y, a = _random(rng, 9)
-    np.testing.assert_allclose(mt.nominal_torque(model, zeta, xi, y, a),
-                               mt.nominal_torque(seed, zeta, xi, y, a), rtol=0, atol=1e-11)
-    for f, args in ((mt.zeta_rate, (zeta, xi)), (mt.velocity_transform_times, (zeta, y)),
-                    (mt.velocity_transform_rate_times, (zeta, xi, y))):
-        np.testing.assert_allclose(f(model, *args), f(seed, *args), rtol=0, atol=1e-14)
+    jac, jac_dot = jax.jvp(velocity_transform, (zeta,), (xi,))
+    references = ((mt.zeta_rate, (zeta, xi), coordinate_rates(zeta, xi)),
+                  (mt.velocity_transform_times, (zeta, y), jac @ y),
+                  (mt.velocity_transform_rate_times, (zeta, xi, y), jac_dot @ y))
+    for nominal in (model, seed):
+        np.testing.assert_allclose(mt.nominal_torque(nominal, zeta, xi, y, a),
+                                   generalized_torque(seed, zeta, xi, y, a), rtol=0, atol=1e-11)
+        for f, args, ref in references:
+            np.testing.assert_allclose(f(nominal, *args), ref, rtol=0, atol=1e-14)
 
 
 def test_mass_matrix_and_bias_of_a_model_is_the_crba_and_the_rnea(rng):
@@ -128,18 +137,6 @@ def test_params_for_sizes_and_rule():
     assert NN.params_for(seed_uvms()).k_p.shape == (9,)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("controller", [NN, DL], ids=lambda c: c.name)
-def test_seed_model_closed_loop_equals_the_seed_fast_path(controller):
-    state0 = State(joint_task_initial_zeta(), jnp.zeros(9))
-    params = controller.default_params()
-    fast = closed_loop(controller, params, seed_uvms(), seed_uvms(), state0, 40)
-    model = closed_loop(controller, params, seed_model(), seed_model(), state0, 40)
-    np.testing.assert_allclose(model.zeta, fast.zeta, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(model.tau, fast.tau, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(model.metrics.ise, fast.metrics.ise, rtol=1e-8, atol=1e-16)
-
-
 def _offset_start(model, offset=0.05):
     n = model.structure.n_dof
     return State(jnp.zeros(n).at[n - model.structure.n_joints:].set(offset), jnp.zeros(n))
@@ -202,24 +199,31 @@ def test_vmap_over_plants_and_grad_of_ise():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", [BS, NN, DL], ids=lambda c: c.name)
-def test_seed_model_reproduces_the_joint_task_ise_of_the_fast_path(controller):
+def test_seed_model_reproduces_the_joint_task_ise_of_the_former_fast_path(controller):
     """The main job's joint task (``studies.joint_task``: two periods of (3.85) at 1 kHz, RK4,
-    each controller's defaults) on ``seed_model()`` through the generic dynamics and on the
-    seed's ``UVMSParams`` fast path, matched and with SPEC section 7's mismatch and current:
-    the same ISE per coordinate to 1e-10 relative (issue 15, item 5)."""
+    each controller's defaults), matched and with SPEC section 7's mismatch and current, on
+    ``seed_model()`` and on the seed's ``UVMSParams``: the ISE per coordinate that the seed's own
+    scalar fast path gave before the generic dynamics replaced it
+    (``tests/data/joint_task_ise.json``, recorded at 0dcce62 by
+    ``tests/data/record_joint_task_ise.py``), to 1e-10 relative (issue 15, item 5)."""
+    import json
+    import pathlib
+
     from jaxuvms.studies.joint_task import JointTaskConfig
     from jaxuvms.studies.scenarios import TASKS
 
+    recorded = json.loads((pathlib.Path(__file__).parents[1] / "data" /
+                           "joint_task_ise.json").read_text())
     config, task = JointTaskConfig(), TASKS["joint"]
+    assert (config.n_steps, config.dt) == (recorded["n_steps"], recorded["dt"])
     state0 = State(task.initial_zeta(jnp.float64), jnp.zeros(9))
     params = controller.default_params()
     for mismatch in ("matched", "default"):
-        ise = {}
-        for name, true in (("fast", seed_uvms()), ("model", seed_model())):
+        for name, true in (("params", seed_uvms()), ("model", seed_model())):
             plant = with_plant_current(true, mismatch)
             res = task.run(controller, params, nominal_model(true, mismatch), plant, state0,
                            config.n_steps, config.dt, decimation=config.decimation)
             assert not bool(res.diverged), (name, mismatch)
-            ise[name] = np.asarray(res.metrics.ise)
-        np.testing.assert_allclose(ise["model"], ise["fast"], rtol=1e-10, atol=0,
-                                   err_msg=f"{controller.name}, {mismatch}")
+            np.testing.assert_allclose(
+                np.asarray(res.metrics.ise), recorded["ise"][f"{controller.name}/{mismatch}"],
+                rtol=1e-10, atol=0, err_msg=f"{controller.name}, {mismatch}, {name}")

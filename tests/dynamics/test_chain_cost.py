@@ -1,12 +1,13 @@
-"""XLA's FLOP count of the generic dynamics (``jaxuvms.dynamics.chain``) against the seed's fast
-path on the seed model: a guard on the scalar form with its stage cuts. Before it the generic
-forward dynamics cost 3.5x the fast path's XLA FLOPs per member (XLA:CPU recomputed small
-array products inside every consumer); ``benchmarks/model_step.py`` records both
-(``benchmarks/README.md``, "Generic dynamics")."""
+"""XLA's FLOP count of the generic dynamics (``jaxuvms.dynamics.chain``) on the seed model: a
+guard on the scalar form with its stage cuts. Before them the generic forward dynamics cost
+3.5x the XLA FLOPs per member of the seed's own scalar fast path (XLA:CPU recomputed small
+array products inside every consumer); that fast path, since replaced by ``chain``, counted
+10 000 FLOPs per member at one member and 9 572 at 64 (``python benchmarks/model_step.py
+--quick --max-n 0`` at 0dcce62, ``benchmarks/results/model_step_1core_0dcce62.json``), which
+is the budget here (``benchmarks/README.md``, "Generic dynamics")."""
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import jaxuvms.dynamics as dyn
@@ -14,6 +15,7 @@ from jaxuvms.dynamics import chain
 from jaxuvms.dynamics.model import SEED_STRUCTURE, Model, seed_model_params
 
 BATCH = 8
+FAST_PATH_FLOPS = 10_000  # per member, the retired fast path's forward dynamics
 
 
 def _flops_per_member(fn, model, *batched):
@@ -27,15 +29,12 @@ def _flops_per_member(fn, model, *batched):
     return float(cost["flops"]) / BATCH
 
 
-@pytest.mark.slow  # two compilations of a vmapped forward dynamics: 113 s at load 11, 2 cores
-def test_seed_forward_dynamics_costs_at_most_the_fast_paths_flops_plus_ten_percent(rng):
+@pytest.mark.slow  # a compilation of a vmapped forward dynamics: about 60 s on a loaded core
+def test_seed_forward_dynamics_costs_at_most_the_former_fast_paths_flops_plus_ten_percent(rng):
     p = dyn.updated(dyn.seed_uvms(), current=[0.2, 0.0, 0.0])
     model = Model(SEED_STRUCTURE, seed_model_params(p))
     zeta = jnp.asarray(rng.uniform(-0.5, 0.5, (BATCH, 9)))
     xi = jnp.asarray(rng.normal(size=(BATCH, 9)))
     tau = jnp.asarray(rng.normal(size=(BATCH, 9)) * 5.0)
     generic = _flops_per_member(chain.forward_dynamics, model, zeta, xi, tau)
-    fast = _flops_per_member(dyn.forward_dynamics, p, zeta, xi, tau)
-    assert generic <= 1.1 * fast, (generic, fast)
-    np.testing.assert_allclose(jax.vmap(lambda z, x, t: chain.forward_dynamics(model, z, x, t))(
-        zeta, xi, tau), dyn.forward_dynamics(p, zeta, xi, tau), rtol=0, atol=1e-9)
+    assert generic <= 1.1 * FAST_PATH_FLOPS, generic

@@ -1,11 +1,11 @@
-"""The fast path (CRBA + RNEA in scalar form, ``jaxuvms.dynamics.recursive``) against the
-reference path (``M = sum J_i^T M_i J_i`` and ``h`` from the body Jacobians, ``dynamics``).
+"""The seed's ``UVMSParams`` entry points (``forward_dynamics``, ``step``: the generic dynamics
+``chain`` on the seed model, ``model.as_model``) against the Jacobian reference path
+(``M = sum J_i^T M_i J_i`` and ``h`` from the body Jacobians, ``dynamics``).
 
-``forward_dynamics`` and ``step`` run on the fast path; the reference is composed here from
-``mass_matrix_and_bias``, ``end_effector_force``, ``cholesky_solve`` and
-``kinematics.coordinate_rates``, as the integrator did before. Float64, tolerance 1e-12
-relative to the size of the compared quantity, on a parameter set with every hydrodynamic
-term switched on and nothing symmetric by accident.
+The reference is composed here from ``mass_matrix_and_bias``, ``end_effector_force``,
+``cholesky_solve`` and ``kinematics.coordinate_rates``. Float64, tolerance 1e-12 relative to
+the size of the compared quantity, on a parameter set with every hydrodynamic term switched
+on and nothing symmetric by accident.
 """
 
 import functools
@@ -24,8 +24,9 @@ from jaxuvms.dynamics import (
     step,
     updated,
 )
-from jaxuvms.dynamics import recursive
+from jaxuvms.dynamics import chain
 from jaxuvms.dynamics.kinematics import coordinate_rates
+from jaxuvms.dynamics.model import as_model
 from jaxuvms.dynamics.spatial import cholesky_solve
 from tests.conftest import random_state
 
@@ -83,7 +84,7 @@ def _close(ours, ref, tol=TOL):
 
 
 @pytest.mark.parametrize("which", ["seed", "general"])
-def test_recursive_mass_matrix_bias_and_forward_dynamics_match_reference(which, rng):
+def test_mass_matrix_bias_and_forward_dynamics_match_reference(which, rng):
     params = updated(seed_uvms(), current=(0.2, 0.0, 0.0)) if which == "seed" \
         else _general_params(rng)
     for _ in range(8):
@@ -91,7 +92,7 @@ def test_recursive_mass_matrix_bias_and_forward_dynamics_match_reference(which, 
         tau = jnp.asarray(rng.normal(size=9) * 20)
         f_ee = jnp.asarray(rng.normal(size=3) * 10)
         m_ref, h_ref = mass_matrix_and_bias(params, zeta, xi)
-        m_rec, h_rec = recursive.mass_matrix_and_bias(params, zeta, xi)
+        m_rec, h_rec = chain.mass_matrix_and_bias(as_model(params), zeta, xi)
         _close(m_rec, m_ref)
         _close(h_rec, h_ref)
         _close(forward_dynamics(params, zeta, xi, tau), _reference_xi_dot(params, zeta, xi, tau))
@@ -118,11 +119,13 @@ def test_step_gradient_matches_reference_for_every_parameter_field(rng):
     """d(scalar of one step)/d(every UVMSParams field) through both paths (semi-implicit
     Euler: one dynamics evaluation; RK4 gradients are checked on rollouts elsewhere).
 
-    The fast path's derivative rule (``recursive._xi_dot_jvp``: M^-1 (d tau - dID)) against
+    ``chain``'s derivative rule (``chain._xi_dot_jvp``: M^-1 (d tau - dID)) against
     autodiff through the reference's Cholesky solve. Inertias and added mass are symmetric
     (``validate``), so only the symmetric part of their gradients is defined: the reference
     solve reads M's lower triangle, the rule the full ``M a``, which split a gradient
-    differently between the two triangles."""
+    differently between the two triangles. ``base_rotation`` is a rotation: only derivatives
+    along ``R S(w)`` are defined (off SO(3) the two paths are different functions of the
+    matrix, ``R^T`` in one where the other has ``R^-1``), i.e. the skew part of ``R^T G``."""
     params = _general_params(rng)
     zeta, xi = map(jnp.asarray, random_state(rng, 1.0, 1.0))
     tau = jnp.asarray(rng.normal(size=9) * 20)
@@ -139,35 +142,34 @@ def test_step_gradient_matches_reference_for_every_parameter_field(rng):
         assert np.all(np.isfinite(g)), name
         if name in ("inertia", "added_mass"):
             g, r = (0.5 * (x + np.swapaxes(x, -1, -2)) for x in (g, r))
+        if name == "base_rotation":
+            rot = np.asarray(params.base_rotation)
+            g, r = (rot.T @ x - (rot.T @ x).T for x in (g, r))
         np.testing.assert_allclose(g, r, rtol=0, atol=1e-9 * max(1.0, np.abs(r).max()),
                                    err_msg=name)
 
 
-def test_param_entries_round_trip_and_give_the_same_step_and_gradient(rng):
-    """``ParamEntries`` (what rollouts pass to ``step``, converted once) is the same model:
-    round trip exact, one step equal bit for bit, and the gradient through the conversion
-    equals the gradient with respect to the arrays."""
+def test_seed_model_of_the_params_gives_the_same_step_and_gradient(rng):
+    """The seed ``Model`` of ``as_model`` (what rollouts pass to ``step``, converted once) is the
+    same plant: one step equal bit for bit, and the gradient through the conversion equals the
+    gradient with respect to the ``UVMSParams`` arrays."""
     params = _general_params(rng)
-    entries = recursive.param_entries(params)
-    assert recursive.param_entries(entries) is entries
-    back = recursive.param_arrays(entries)
-    for name in params.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(back, name), getattr(params, name), err_msg=name)
+    model = as_model(params)
+    assert as_model(model) is model
     state = State(*map(jnp.asarray, random_state(rng, 1.0, 1.0)))
     tau = jnp.asarray(rng.normal(size=9) * 20)
-    a, b = step(params, state, tau), step(entries, state, tau)
+    a, b = step(params, state, tau), step(model, state, tau)
     np.testing.assert_array_equal(a.zeta, b.zeta)
     np.testing.assert_array_equal(a.xi, b.xi)
 
     def loss(p, convert):
-        s = step(recursive.param_entries(p) if convert else p, state, tau,
-                 method="semi_implicit_euler")
+        s = step(as_model(p) if convert else p, state, tau, method="semi_implicit_euler")
         return jnp.sum(s.xi ** 2)
 
     g_arrays = jax.grad(loss)(params, False)
-    g_entries = jax.grad(loss)(params, True)
+    g_model = jax.grad(loss)(params, True)
     for name in params.__dataclass_fields__:
-        np.testing.assert_allclose(getattr(g_entries, name), getattr(g_arrays, name),
+        np.testing.assert_allclose(getattr(g_model, name), getattr(g_arrays, name),
                                    rtol=1e-12, atol=1e-15, err_msg=name)
 
 

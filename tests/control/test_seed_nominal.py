@@ -1,7 +1,8 @@
-"""The controllers on the fast nominal model (RNEA in scalar form, closed-form J_I^b and its rate,
-closed-form Lyapunov row) against the laws written on the Jacobian reference path: M and the
-bias from ``mass_matrix_and_bias``, C from ``coriolis_matrix``, J and J_dot from
-``velocity_transform`` and ``jax.jvp``, P from the Kronecker-product Lyapunov solve. 1e-12."""
+"""The controllers on the seed's ``UVMSParams`` (``chain``'s RNEA in scalar form, closed-form
+J_I^b and its rate, closed-form Lyapunov row) against the laws written on the Jacobian
+reference path: M and the bias from ``mass_matrix_and_bias``, C from ``coriolis_matrix``, J
+and J_dot from ``velocity_transform`` and ``jax.jvp``, P from the Kronecker-product Lyapunov
+solve. 1e-12."""
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,7 @@ from jaxuvms.control.references import Reference
 from jaxuvms.dynamics import coriolis_matrix, mass_matrix_and_bias, velocity_transform
 from jaxuvms.dynamics.kinematics import coordinate_rates
 from tests.conftest import random_state
-from tests.dynamics.test_recursive import _general_params
+from tests.dynamics.test_seed_path import _general_params
 
 TOL = 1e-12
 
