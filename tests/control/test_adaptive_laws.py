@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from jaxuvms.control import neural, sliding_mode
-from jaxuvms.control.interface import zeta_rate
 from jaxuvms.control.lyapunov import pid_error_matrix, pid_lyapunov_blocks
 from jaxuvms.control.rbf import rbf_features, rbf_output
 from jaxuvms.control.references import Reference
@@ -26,6 +25,7 @@ from jaxuvms.dynamics import (
     updated,
     velocity_transform,
 )
+from jaxuvms.dynamics.kinematics import coordinate_rates
 
 from ..conftest import random_state
 
@@ -61,7 +61,7 @@ def test_nn_lyapunov_derivative_is_minus_half_xqx(rng):
     w_star = jnp.asarray(rng.normal(size=(5, 9)))
     state = neural.NNState(int_e=jnp.asarray(rng.normal(size=9) * 0.1), weights=w_hat)
 
-    zeta_dot = zeta_rate(zeta, xi)
+    zeta_dot = coordinate_rates(zeta, xi)
     e, e_dot = reference.pos - zeta, reference.vel - zeta_dot
     x = neural.error_state(state.int_e, e, e_dot)
     h = rbf_features(x, params.rbf_centres, params.rbf_widths)
@@ -113,7 +113,7 @@ def test_dl_lyapunov_derivative_matches_3_74(rng, controller):
                                  int_omega_e=jnp.asarray(rng.normal(size=9) * 0.01),
                                  weights=w_hat)
 
-    zeta_dot = zeta_rate(zeta, xi)
+    zeta_dot = coordinate_rates(zeta, xi)
     e = reference.pos - zeta
     omega_d, omega_d_dot = sliding_mode.desired_velocity_and_rate(params, zeta, zeta_dot,
                                                                   state.int_e, reference)
