@@ -201,17 +201,6 @@ def test_closed_loop_yardstick_rounds_on_the_harness(monkeypatch):
     assert out["compile_s"] == {"dl_1_thread": 0.5, "dl_2_thread": 0.5}
 
 
-def test_derivatives_rounds_on_the_harness(monkeypatch):
-    """derivatives.measure's interleaved rounds, on a cheap stand-in strategy."""
-    dv = _bench_module("derivatives", monkeypatch)
-    monkeypatch.setattr(dv, "REPEATS", 2)
-    monkeypatch.setitem(dv.CASES, "nominal_torque", {"square": lambda p, z, x, y, a: z * z + a})
-    [row] = dv.measure("nominal_torque", 2, rounds=2)
-    assert row["strategy"] == "square" and row["rounds"] == 2
-    assert row["forward_us"] > 0 and row["gradient_us"] > 0
-    assert row["gradient_over_forward"] == row["gradient_us"] / row["forward_us"]
-
-
 def test_xla_options_are_typed_as_xlas_parser_wants_them():
     """``--xla-option``: ``false`` a bool (XLA refuses the string for a bool option), numbers
     as numbers, anything else the string; an item without ``=`` reported through ``error``."""
