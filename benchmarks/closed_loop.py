@@ -35,8 +35,8 @@ In one process:
      nominal as ``Model``s of ``SEED_STRUCTURE`` against the same loop on the seed's
      ``UVMSParams`` (the same ``dynamics.chain`` dynamics, converted by ``model.as_model``;
      until 0dcce62 the seed's own scalar fast path,
-     ``results/closed_loop_generic_1core_0dcce62.json``), the same numbers, batches 1, 64 and 1024, timed interleaved
-     (--rounds), and both compile times; with --model, that model's DL loop too
+     ``results/closed_loop_generic_1core_0dcce62.json``), the same numbers, batches 1, 64 and
+     1024, timed interleaved (--rounds), and both compile times; with --model, that model's DL loop too
      (``DL.params_for(model)``, ``hold_and_sway(model)``, its plants perturbed as item 1's).
 Results go to --out (default benchmarks/results/closed_loop.json), with the command as run and
 the machine (``harness.machine``: CPU model, SIMD flags, cores, load), rewritten after every

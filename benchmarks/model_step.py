@@ -175,8 +175,9 @@ def measure_seed_batched_params(res, args, p):
     state, tau = states(9, batch)
     gen, gen_c = compile_timed(batched_runner(generic_step, chain.entries, n_steps), models,
                                state, tau)
-    fast, fast_c = compile_timed(batched_runner(params_step, lambda q: chain.entries(as_model(q)), n_steps),
-                                 plants, state, tau)
+    fast, fast_c = compile_timed(
+        batched_runner(params_step, lambda q: chain.entries(as_model(q)), n_steps), plants,
+        state, tau)
     agree = float(jnp.max(jnp.abs(gen(models, state, tau).xi - fast(plants, state, tau).xi)))
     r = harness.interleaved({
         "generic": lambda: jax.block_until_ready(gen(models, state, tau)),

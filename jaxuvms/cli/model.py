@@ -1,7 +1,7 @@
 """The ``--model NAME|FILE`` option that ``simulate``, ``sweep`` and ``tune`` share: the seed by
-default (its ``UVMSParams`` fast path, today's numbers), otherwise a built-in model or a model file
-(``jaxuvms.dynamics.model_io``), read and checked before any work; and ``--start NAME=VALUE``,
-where a model's task starts (``studies.models.model_task``)."""
+default (its ``UVMSParams`` and the dissertation's scenarios), otherwise a built-in model or a
+model file (``jaxuvms.dynamics.model_io``), read and checked before any work; and ``--start
+NAME=VALUE``, where a model's task starts (``studies.models.model_task``)."""
 
 from __future__ import annotations
 
@@ -21,11 +21,11 @@ def add_model_argument(parser) -> None:
     parser.add_argument("--model", default=SEED_MODEL, metavar="NAME|FILE",
                         help=f"the UVMS: a built-in model ({', '.join(builtin_names())}) or a "
                              f"model file (TOML, docs/model_format.md); {SEED_MODEL} runs the "
-                             f"seed's own fast path")
+                             f"seed's own parameters and scenarios")
 
 
 def chosen_model(value: str, dtype: str) -> Model | None:
-    """None for the seed (``SEED_MODEL``: the callers keep its fast path), else the loaded,
+    """None for the seed (``SEED_MODEL``: the callers keep its ``UVMSParams``), else the loaded,
     validated model in ``dtype``; an unknown name, an unreadable file or a bad entry is a
     ``UsageError`` naming ``--model`` and the entry at fault."""
     if value == SEED_MODEL:

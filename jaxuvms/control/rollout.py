@@ -13,8 +13,9 @@ applied there).
 Plant and nominal are each the seed's ``UVMSParams`` or a ``dynamics.model.Model`` of any
 structure; the plant is stepped by ``dynamics.chain.step`` (the seed's ``UVMSParams`` as the
 seed model, ``model.as_model``), and what else differs (the controllers' model terms, the
-outputs) is chosen by the Python type, static at trace time. Vectors have the plant's ``n_dof`` entries (9 for the
-seed; 6 + n for a floating base, n for a fixed one) and the nominal's must agree.
+outputs) is chosen by the Python type, static at trace time. Vectors have the plant's
+``n_dof`` entries (9 for the seed; 6 + n for a floating base, n for a fixed one) and the
+nominal's must agree.
 
 A step whose new plant state is invalid (``state_is_valid`` with bound ``max_abs`` and the step
 ``dt``: NaN/Inf, beyond the bound, gimbal lock or the band near it in which one step would turn

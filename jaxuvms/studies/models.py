@@ -41,7 +41,7 @@ from jaxuvms.dynamics.contact import FORCE_TASK_NORMAL, plane_contact
 from jaxuvms.dynamics.model import Model, Structure, seed_model
 from jaxuvms.studies.scenarios import Task, force_task_error, get_task
 
-SEED_MODEL = "seed-uvms"  # the built-in name that selects the seed's fast path
+SEED_MODEL = "seed-uvms"  # the built-in name that selects the seed's UVMSParams and scenarios
 BASE_COORDINATES = ("x", "y", "z", "phi", "theta", "psi")  # zeta[:6] of a floating base, (2.2)
 BASE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 

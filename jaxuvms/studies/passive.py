@@ -5,9 +5,10 @@ It exercises the whole Chapter 2 model (added mass, damping, drag, buoyancy, cur
 the batched rollout, and reports physics one can check by hand: the seed's ~337 N net weight
 sinks the system, the current carries it downstream, the arm folds under its own net weight.
 
-The seed (``model=None``) runs on its ``UVMSParams`` fast path (``dynamics.rollout``) from the
-arm configuration of Sec. 4.2.4. Any other ``Model`` runs on ``dynamics.chain.rollout`` from
-rest with every coordinate zero (a model file holds no start configuration); its ensemble
+The seed (``model=None``) runs on its ``UVMSParams`` (``dynamics.rollout``: ``chain`` on the seed
+model) from the arm configuration of Sec. 4.2.4. Any other ``Model`` runs on
+``dynamics.chain.rollout`` from rest with every coordinate zero (a model file holds no start
+configuration); its ensemble
 scales the same ``ENSEMBLE_FIELDS`` of ``ModelParams`` (one factor per body), its summary
 names the coordinates after its structure (``studies.models.coordinates``), and the seed-only
 end-effector position is left out (the chain's kinetic energy is reported for every model).
@@ -186,7 +187,7 @@ def run_passive(config: PassiveConfig, dtype=None, model: Model | None = None,
                 progress: bool = True) -> dict:
     """Run the nominal and ensemble rollouts; return arrays and a JSON-ready summary.
 
-    ``model`` None is the seed on its fast path (``dtype`` its precision); otherwise ``model``
+    ``model`` None is the seed on its ``UVMSParams`` (``dtype`` its precision); otherwise ``model``
     (its own dtype) on ``dynamics.chain`` with ``config.current`` as its current, from rest
     with every coordinate zero (``config.arm_deg`` is the seed's). Diverged members
     (``rollout`` flags and freezes them) are counted and left out of the ensemble statistics,

@@ -3,8 +3,8 @@
 Independent references: the Jacobian path (``body_terms.generalized_torque``,
 ``kinematics``) for ``seed_model()``, the joint-task ISE recorded with the seed's former scalar
 fast path (``tests/data/joint_task_ise.json``), ``dynamics.chain.inverse_dynamics`` for the
-two-velocity RNEA at ``y = xi``, ``joint_task`` for the hold-and-sway reference on the seed, forward-mode
-derivatives for its rates, central differences for a gradient. Compiling a closed loop of a
+two-velocity RNEA at ``y = xi``, ``joint_task`` for the hold-and-sway reference on the seed,
+forward-mode derivatives for its rates, central differences for a gradient. Compiling a closed loop of a
 Model takes tens of seconds on a loaded core, so the rollouts are ``slow``.
 """
 

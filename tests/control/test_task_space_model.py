@@ -1,5 +1,6 @@
 """The task-space controllers TS, TS_PRINTED, TS_JT and the force controller FC on any Model
-(issue 15): on ``seed_model()`` they equal the seed's ``UVMSParams`` fast path; on
+(issue 15): on ``seed_model()`` they equal the seed's ``UVMSParams`` path (its end-effector
+terms and M from the Jacobian path of ``dynamics``); on
 bluerov2-alpha5 TS tracks a reachable end-effector reference and FC presses on a compliant
 plane; a model without an arm is refused naming it; ``params_for``'s rule. Closed loops on a
 Model compile for about a minute on a loaded 2-core CPU, so they are ``slow``."""
@@ -56,7 +57,8 @@ def _terms_and_maps(nominal, zeta, xi):
 @pytest.mark.slow
 def test_seed_model_task_space_terms_and_mappings_equal_the_seed(rng):
     """x_e, J xi, J, J_dot xi, M, H, M^-1 J^T, Lambda and the three mappings' tau on
-    ``seed_model()`` equal the seed's ``UVMSParams`` fast path to 1e-10 (relative). Slow: the
+    ``seed_model()`` equal the seed's ``UVMSParams`` path (the Jacobian path's) to 1e-10
+    (relative). Slow: the
     two models' M and H compile for about 30 s on a loaded 2-core CPU."""
     zeta = np.asarray(task_initial_zeta(TRIANGLE_TASK_INITIAL_Q)) + rng.normal(size=9) * 0.05
     xi = rng.normal(size=9) * 0.1
@@ -173,7 +175,7 @@ def test_end_effector_path_starts_on_the_tool_and_refuses_bad_input():
 @pytest.mark.parametrize("controller", VARIANTS, ids=lambda c: c.name)
 def test_seed_model_task_space_closed_loop_equals_the_seed(controller):
     """The triangle task's first 0.3 s: trajectory and input on seed_model() (nominal and
-    plant) equal the seed's fast path to 1e-10."""
+    plant) equal the seed's ``UVMSParams`` path to 1e-10."""
     zeta0 = task_initial_zeta(TRIANGLE_TASK_INITIAL_Q)
     state0 = State(zeta0, jnp.zeros(9))
     kw = dict(reference=triangle_task, decimation=10, output=task_space.end_effector_output)

@@ -7,7 +7,8 @@ fast path (``dynamics.recursive``, ``dynamics.nominal``), which the generic dyna
 (``dynamics.chain``) then replaced; ``tests/control/test_any_model.py`` holds today's code to
 it at 1e-10 relative (issue 15: the seed model reproduces the earlier numbers).
 
-    git worktree add /tmp/old 0dcce62 && PYTHONPATH=/tmp/old python tests/data/record_joint_task_ise.py OUT
+    git worktree add /tmp/old 0dcce62
+    PYTHONPATH=/tmp/old python tests/data/record_joint_task_ise.py tests/data/joint_task_ise.json
 """
 
 import json

@@ -40,7 +40,7 @@ SLOW = pytest.mark.slow
 FORWARD_CASES = ["seed-in-current"] + [pytest.param(n, marks=SLOW) for n in list(MODELS)[1:]]
 
 
-SYMMETRIC = ("inertia", "added_mass")  # read through one triangle, as the fast path's
+SYMMETRIC = ("inertia", "added_mass")  # symmetric fields: only the symmetric part of a gradient
 
 
 def _param_direction(name, a, rng):

@@ -133,7 +133,7 @@ class TuneConfig:
     ``CONTROLLER_DEFAULTS``. ``iterations`` counts the iterations of each gradient method
     (one gradient each; L-BFGS adds its line search's forward evaluations). ``model`` and
     ``model_sha256``: the name and ``studies.models.model_digest`` of the ``Model`` tuned on
-    (``MODEL_CONTROLLERS`` only), None for the seed's fast path; ``run_tune`` checks them
+    (``MODEL_CONTROLLERS`` only), None for the seed's ``UVMSParams``; ``run_tune`` checks them
     against the model it is given, and a resume compares them with the state files'.
     """
 
