@@ -12,9 +12,8 @@ form (``scalar``), so it needs only whether the base floats.
 
 C is the definition of ``jaxuvms.dynamics``, body by body (``dynamics.chain.nominal_torque``,
 one RNEA pass with the second velocity ``y``; at ``y = xi`` it is ``chain.inverse_dynamics``).
-Tested against the Jacobian path's matrix-vector torque ``body_terms.generalized_torque`` on
-the seed (``tests/dynamics/test_seed_path.py``) and against ``chain.inverse_dynamics``
-(``tests/control/test_any_model.py``).
+Tested against the Jacobian path's matrix form on the seed (``tests/dynamics/test_nominal.py``)
+and against ``chain.inverse_dynamics`` (``tests/control/test_any_model.py``).
 
 The task-space and force laws of Chapter 4 need the end-effector: its position ``x_e``, the
 Jacobian ``J`` of (4.4) and ``J_dot xi``, and ``M``, ``H`` of (4.1): the seed's

@@ -26,7 +26,7 @@ from jaxuvms.dynamics.stepping import (
     METHODS,
     Rollout,
     State,
-    floating_state_is_valid,
+    floating_state_is_valid as state_is_valid,  # the seed's base floats
     scan_rollout,
 )
 
@@ -83,14 +83,6 @@ def _step(params, state, tau, dt, f_ee, method):
         return new.zeta, new.xi
 
     return State(*_members(one, params, state.zeta, state.xi, tau, f_ee))
-
-
-def state_is_valid(state: State, max_abs: float = 1e6, dt=None):
-    """False for a diverged state: non-finite, beyond ``max_abs``, or at gimbal lock; given the
-    step ``dt``, also where a step would turn phi or psi by more than ``EULER_STEP_MAX``
-    (``kinematics.gimbal_lock(zeta, xi, dt)``: the band near theta = +-90 deg that the step
-    cannot resolve)."""
-    return floating_state_is_valid(state, max_abs, dt)
 
 
 def rollout(params: UVMSParams, state0: State, tau, n_steps: int, dt=DEFAULT_DT,
