@@ -3,6 +3,10 @@
 The CLI's persistent compilation cache is off for the suite (commands run in-process and in
 subprocesses here; a cache would make a test's compile path depend on earlier runs):
 tests/test_compile_cache.py switches it on where it is tested.
+
+XLA:CPU compiles each rollout's loop as one kernel, as the commands have it
+(``jaxuvms.cli.xla_cpu``; set here before JAX starts its backend, for this process and the
+commands it starts); tests/test_xla_cpu.py compares that with XLA's default.
 """
 
 import os
@@ -10,6 +14,10 @@ import os
 import jax
 import numpy as np
 import pytest
+
+from jaxuvms.cli import xla_cpu
+
+xla_cpu.enable()
 
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("JAXUVMS_COMPILE_CACHE", "off")

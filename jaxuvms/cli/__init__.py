@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from jaxuvms.argtypes import UsageError
-from jaxuvms.cli import compile_cache
+from jaxuvms.cli import compile_cache, xla_cpu
 from jaxuvms.studies import progress
 
 
@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    xla_cpu.enable()  # before anything computes: XLA reads it when JAX starts its backend
     parser = build_parser()
     args = parser.parse_args(argv)
     compile_cache.enable(compile_cache.resolve(args.compile_cache))

@@ -1,0 +1,69 @@
+"""XLA:CPU runs each small ``while`` loop (a ``lax.scan`` rollout) as one kernel: on by default
+for the ``jaxuvms`` commands.
+
+Since JAX 0.4.32 XLA:CPU executes a program as a sequence of "thunks", one per fused kernel,
+called one after another by a runtime; a closed-loop step of this package is more than a
+thousand small kernels (the scalar CRBA and RNEA of every RK4 stage, the controller, the
+bookkeeping), so for small batches the runtime's per-kernel overhead, not arithmetic, sets
+the time. XLA has a pass for this (``SmallWhileLoopHoistingPass``): a ``while`` loop whose
+cost analysis accesses fewer bytes than ``xla_cpu_small_while_loop_byte_threshold`` (default
+1024) is compiled as one function, the whole loop in one kernel. The commands raise the
+threshold to ``THRESHOLD``, so every rollout of this package runs that way, whatever its batch.
+
+What it changes (``python benchmarks/xla_loops.py``; benchmarks/README.md, "One kernel per
+loop"): the same numbers (the tests run with it and compare), one trajectory 12-16x faster
+(the closed loops ~10 us per 1 ms step instead of 100-160), 64 members 1.9-3.9x, 1024 members
+1.4x, the checkpointed gradient at one member 34-40x, but its XLA compile 1.7-1.8x longer.
+A loop is then one kernel on one thread: a single call no longer spreads its batch over XLA's
+thread pool, so use several calls at once for several cores, as ``jaxuvms sweep --workers
+auto`` does (one chunk thread per core).
+
+The option is read when JAX starts its CPU backend, i.e. at the first computation, so
+:func:`enable` must run before anything is computed (``main`` calls it first). An explicit
+``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` is kept: ``XLA_FLAGS=
+--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1024 jaxuvms ...`` runs
+XLA's default. From Python the library sets nothing; do the same yourself before JAX
+computes anything::
+
+    import os
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_extra_options="
+                               "xla_cpu_small_while_loop_byte_threshold=1000000000")
+
+The key is one of XLA's backend options, which XLA hands to LLVM's option parser only when
+it does not start with ``xla_``: a jaxlib without the pass ignores it (jaxlib 0.4.32-0.6 had
+``--xla_cpu_use_thunk_runtime=false`` instead, a flag that stops a jaxlib which lacks it).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+OPTION = "xla_cpu_small_while_loop_byte_threshold"
+THRESHOLD = 1_000_000_000  # bytes: larger than any rollout of this package accesses
+_FLAG = "--xla_backend_extra_options="
+_EXTRA = re.compile(re.escape(_FLAG) + r"(\S*)")
+
+
+def with_small_loops(xla_flags: str) -> str:
+    """``xla_flags`` (the value of ``XLA_FLAGS``) with ``OPTION=THRESHOLD`` among XLA's
+    backend options, merged into the last ``--xla_backend_extra_options`` given (XLA reads
+    only the last one); unchanged when that one already sets ``OPTION``."""
+    given = list(_EXTRA.finditer(xla_flags))
+    if not given:
+        return f"{xla_flags} {_FLAG}{OPTION}={THRESHOLD}".strip()
+    last = given[-1]
+    entries = [e for e in last.group(1).split(",") if e]
+    if any(e.partition("=")[0] == OPTION for e in entries):
+        return xla_flags
+    merged = _FLAG + ",".join(entries + [f"{OPTION}={THRESHOLD}"])
+    return xla_flags[:last.start()] + merged + xla_flags[last.end():]
+
+
+def enable(environ=os.environ) -> str:
+    """Set ``XLA_FLAGS`` in ``environ`` to :func:`with_small_loops` of its value; returns it.
+
+    Takes effect if it runs before JAX's CPU backend starts (the first computation), in this
+    process and in every process it starts."""
+    environ["XLA_FLAGS"] = with_small_loops(environ.get("XLA_FLAGS", ""))
+    return environ["XLA_FLAGS"]

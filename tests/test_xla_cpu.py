@@ -1,0 +1,79 @@
+"""The commands' XLA:CPU option (each rollout's loop as one kernel): how it is merged into
+``XLA_FLAGS``, that the command line sets it first, that XLA applies it, same numbers."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from jaxuvms import cli
+from jaxuvms.cli import xla_cpu
+
+ONE_KERNEL = f"--xla_backend_extra_options={xla_cpu.OPTION}={xla_cpu.THRESHOLD}"
+
+
+@pytest.mark.parametrize("given, expected", [
+    ("", ONE_KERNEL),
+    ("--xla_dump_to=/tmp/d", f"--xla_dump_to=/tmp/d {ONE_KERNEL}"),
+    ("--xla_backend_extra_options=xla_cpu_a=1",
+     f"--xla_backend_extra_options=xla_cpu_a=1,{xla_cpu.OPTION}={xla_cpu.THRESHOLD}"),
+    # XLA reads the last --xla_backend_extra_options only: the option goes there
+    ("--xla_backend_extra_options=a=1 --xla_backend_extra_options=b=2 --x=1",
+     f"--xla_backend_extra_options=a=1 --xla_backend_extra_options=b=2,{xla_cpu.OPTION}="
+     f"{xla_cpu.THRESHOLD} --x=1"),
+    # the user's own threshold is kept
+    (f"--xla_backend_extra_options=b=2,{xla_cpu.OPTION}=1024",
+     f"--xla_backend_extra_options=b=2,{xla_cpu.OPTION}=1024"),
+])
+def test_the_option_is_merged_into_the_flags_given(given, expected):
+    assert xla_cpu.with_small_loops(given) == expected
+
+
+def test_enable_sets_the_environment():
+    environ = {"XLA_FLAGS": "--xla_dump_to=/tmp/d"}
+    assert xla_cpu.enable(environ) == environ["XLA_FLAGS"] == f"--xla_dump_to=/tmp/d {ONE_KERNEL}"
+    environ = {}
+    assert xla_cpu.enable(environ) == environ["XLA_FLAGS"] == ONE_KERNEL
+
+
+def test_the_command_line_sets_it_before_parsing_anything(monkeypatch):
+    seen = []
+    monkeypatch.setattr(xla_cpu, "enable", lambda: seen.append("enable"))
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--no-such-option"])
+    assert seen == ["enable"]
+
+
+_CLOSED_LOOP = textwrap.dedent("""
+    import json, jax, jax.numpy as jnp
+    jax.config.update("jax_enable_x64", True)
+    from jaxuvms.control import DL, closed_loop, joint_task_initial_zeta, nominal_model
+    from jaxuvms.control import scenario_plant
+    from jaxuvms.dynamics import State
+    plant = scenario_plant()
+    state0 = State(joint_task_initial_zeta(), jnp.zeros(9))
+    run = jax.jit(lambda g: closed_loop(DL, g, nominal_model(plant), plant, state0, 100).metrics)
+    compiled = run.lower(DL.default_params()).compile()
+    ise = compiled(DL.default_params()).ise
+    print(json.dumps({"one_kernel": "xla_cpu_small_call" in compiled.as_text(),
+                      "ise": [float(x) for x in ise]}))
+""")
+
+
+def _run(xla_flags):
+    env = dict(os.environ, XLA_FLAGS=xla_flags)
+    out = subprocess.run([sys.executable, "-c", _CLOSED_LOOP], env=env, capture_output=True,
+                         text=True, timeout=600, check=True)
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def test_xla_compiles_the_closed_loop_as_one_kernel_and_computes_the_same():
+    one = _run(xla_cpu.with_small_loops(""))
+    # 0 switches XLA's pass off: every fused kernel called on its own, as for a large loop
+    default = _run(f"--xla_backend_extra_options={xla_cpu.OPTION}=0")
+    assert one["one_kernel"] and not default["one_kernel"]
+    assert one["ise"] == pytest.approx(default["ise"], rel=1e-12, abs=0)
+    assert all(x > 0 for x in one["ise"][6:])
