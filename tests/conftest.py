@@ -4,9 +4,9 @@ The CLI's persistent compilation cache is off for the suite (commands run in-pro
 subprocesses here; a cache would make a test's compile path depend on earlier runs):
 tests/test_compile_cache.py switches it on where it is tested.
 
-XLA:CPU compiles each rollout's loop as one kernel, as the commands have it
-(``jaxuvms.cli.xla_cpu``; set here before JAX starts its backend, for this process and the
-commands it starts); tests/test_xla_cpu.py compares that with XLA's default.
+The CLI's opt-in ``--xla-loops one-kernel`` is off for the commands the tests start
+(``JAXUVMS_XLA_LOOPS`` removed): XLA runs with its own settings unless ``XLA_FLAGS`` says
+otherwise; tests/test_xla_cpu.py tests the option.
 """
 
 import os
@@ -15,12 +15,9 @@ import jax
 import numpy as np
 import pytest
 
-from jaxuvms.cli import xla_cpu
-
-xla_cpu.enable()
-
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("JAXUVMS_COMPILE_CACHE", "off")
+os.environ.pop("JAXUVMS_XLA_LOOPS", None)
 
 
 @pytest.fixture

@@ -1,5 +1,6 @@
-"""The commands' XLA:CPU option (each rollout's loop as one kernel): how it is merged into
-``XLA_FLAGS``, that the command line sets it first, that XLA applies it, same numbers."""
+"""The commands' opt-in XLA:CPU option (each rollout's loop as one kernel): how it is merged
+into ``XLA_FLAGS``, when the command line sets it (before JAX starts), that XLA applies it to a
+closed loop and computes the same numbers."""
 
 import json
 import os
@@ -10,6 +11,7 @@ import textwrap
 import pytest
 
 from jaxuvms import cli
+from jaxuvms.cli import simulate as simulate_command
 from jaxuvms.cli import xla_cpu
 
 ONE_KERNEL = f"--xla_backend_extra_options={xla_cpu.OPTION}={xla_cpu.THRESHOLD}"
@@ -39,12 +41,49 @@ def test_enable_sets_the_environment():
     assert xla_cpu.enable(environ) == environ["XLA_FLAGS"] == ONE_KERNEL
 
 
-def test_the_command_line_sets_it_before_parsing_anything(monkeypatch):
+def test_the_command_line_sets_it_when_asked_and_only_then(monkeypatch):
     seen = []
     monkeypatch.setattr(xla_cpu, "enable", lambda: seen.append("enable"))
-    with pytest.raises(SystemExit):
-        cli.main(["simulate", "--no-such-option"])
-    assert seen == ["enable"]
+    monkeypatch.setattr(simulate_command, "cmd_simulate", lambda args: 0)
+    assert cli.main(["simulate"]) == 0
+    assert cli.main(["--xla-loops", "default", "simulate"]) == 0
+    assert seen == []
+    assert cli.main(["--xla-loops", "one-kernel", "simulate"]) == 0
+    monkeypatch.setenv(xla_cpu.ENV, "one-kernel")
+    assert cli.main(["simulate"]) == 0
+    assert cli.main(["--xla-loops", "default", "simulate"]) == 0  # the option wins
+    assert seen == ["enable", "enable"]
+
+
+def test_a_bad_environment_value_is_a_usage_error_naming_the_choices(monkeypatch, capsys):
+    monkeypatch.setenv(xla_cpu.ENV, "fast")
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["simulate"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert xla_cpu.ENV in err and "default, one-kernel" in err and "'fast'" in err
+
+
+def test_the_command_line_sets_it_before_jax_starts_its_backend():
+    script = textwrap.dedent("""
+        import jax, jax.numpy as jnp
+        from jaxuvms import cli
+        from jaxuvms.cli import simulate
+
+        def probe(args):
+            f = lambda x: jax.lax.scan(lambda c, _: (jnp.sin(c) * 2 + c, None), x, None,
+                                       length=10)[0]
+            text = jax.jit(f).lower(jnp.ones(4096)).compile().as_text()
+            print("one kernel" if "xla_cpu_small_call" in text else "thunks")
+            return 0
+
+        simulate.cmd_simulate = probe
+        cli.main(["--xla-loops", "one-kernel", "simulate"])
+    """)
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", xla_cpu.ENV)}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=300, check=True)
+    assert out.stdout.split()[-2:] == ["one", "kernel"]
 
 
 _CLOSED_LOOP = textwrap.dedent("""

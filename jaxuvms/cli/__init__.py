@@ -30,6 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--compile-cache", metavar="DIR|off", default=None,
                         help="folder of JAX's persistent compilation cache, or 'off' (default: "
                              "$JAXUVMS_COMPILE_CACHE, else ~/.cache/jaxuvms/xla)")
+    parser.add_argument("--xla-loops", choices=xla_cpu.MODES, default=None,
+                        help="one-kernel: XLA:CPU compiles each rollout's loop as one kernel "
+                             "(one trajectory ~12-16x faster, gradients' compile ~1.7x longer; "
+                             "jaxuvms/cli/xla_cpu.py; default: $JAXUVMS_XLA_LOOPS, else XLA's "
+                             "default)")
     parser.add_argument("--progress", choices=progress.MODES, default=None,
                         help="how long phases (compilation included) show their progress: a "
                              "bar with ETA on a terminal (needs tqdm: the 'progress' extra), "
@@ -47,9 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    xla_cpu.enable()  # before anything computes: XLA reads it when JAX starts its backend
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        if xla_cpu.resolve(args.xla_loops) == "one-kernel":
+            xla_cpu.enable()  # before anything computes: XLA reads it when JAX starts
+    except ValueError as exc:
+        parser.error(str(exc))
     compile_cache.enable(compile_cache.resolve(args.compile_cache))
     try:
         progress.set_mode(args.progress)

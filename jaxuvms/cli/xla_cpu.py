@@ -1,5 +1,5 @@
-"""XLA:CPU runs each small ``while`` loop (a ``lax.scan`` rollout) as one kernel: on by default
-for the ``jaxuvms`` commands.
+"""XLA:CPU compiling each rollout's ``while`` loop as one kernel: ``jaxuvms --xla-loops
+one-kernel <command>`` (or ``JAXUVMS_XLA_LOOPS=one-kernel``); off by default.
 
 Since JAX 0.4.32 XLA:CPU executes a program as a sequence of "thunks", one per fused kernel,
 called one after another by a runtime; a closed-loop step of this package is more than a
@@ -7,23 +7,26 @@ thousand small kernels (the scalar CRBA and RNEA of every RK4 stage, the control
 bookkeeping), so for small batches the runtime's per-kernel overhead, not arithmetic, sets
 the time. XLA has a pass for this (``SmallWhileLoopHoistingPass``): a ``while`` loop whose
 cost analysis accesses fewer bytes than ``xla_cpu_small_while_loop_byte_threshold`` (default
-1024) is compiled as one function, the whole loop in one kernel. The commands raise the
+1024) is compiled as one function, the whole loop in one kernel. ``one-kernel`` raises the
 threshold to ``THRESHOLD``, so every rollout of this package runs that way, whatever its batch.
 
 What it changes (``python benchmarks/xla_loops.py``; benchmarks/README.md, "One kernel per
-loop"): the same numbers (the tests run with it and compare), one trajectory 12-16x faster
-(the closed loops ~10 us per 1 ms step instead of 100-160), 64 members 1.9-3.9x, 1024 members
-1.4x, the checkpointed gradient at one member 34-40x, but its XLA compile 1.7-1.8x longer.
-A loop is then one kernel on one thread: a single call no longer spreads its batch over XLA's
-thread pool, so use several calls at once for several cores, as ``jaxuvms sweep --workers
-auto`` does (one chunk thread per core).
+loop"): the same numbers, one trajectory 12-16x faster (the closed loops ~10 us per 1 ms step
+instead of 100-160), 64 members 1.9-3.9x, 1024 members 1.4x, the checkpointed gradient at one
+member 34-40x, but its XLA compile 1.7-1.8x longer. A loop is then one kernel on one thread:
+a single call no longer spreads its batch over XLA's thread pool, so use several calls at once
+for several cores, as ``jaxuvms sweep --workers auto`` does (one chunk thread per core).
+
+Why not the default: LLVM can run out of memory compiling such a kernel. Known case: the
+closed loop called under ``jax.vmap`` without an enclosing ``jit`` (BS, four gain sets, 300
+steps: XLA's one-kernel module's LLVM IR is 5 MB, as for the same loop inside ``jit``, which
+compiles in 0.6 GB, but LLVM's code generation then grows past 22 GB; not located further).
+Until every program of the package is known to compile this way, it is opt-in.
 
 The option is read when JAX starts its CPU backend, i.e. at the first computation, so
-:func:`enable` must run before anything is computed (``main`` calls it first). An explicit
-``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` is kept: ``XLA_FLAGS=
---xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1024 jaxuvms ...`` runs
-XLA's default. From Python the library sets nothing; do the same yourself before JAX
-computes anything::
+:func:`enable` must run before anything is computed (``main`` calls it before the command). An
+explicit ``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` is kept. From Python,
+do the same yourself before JAX computes anything::
 
     import os
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_extra_options="
@@ -43,6 +46,19 @@ OPTION = "xla_cpu_small_while_loop_byte_threshold"
 THRESHOLD = 1_000_000_000  # bytes: larger than any rollout of this package accesses
 _FLAG = "--xla_backend_extra_options="
 _EXTRA = re.compile(re.escape(_FLAG) + r"(\S*)")
+ENV = "JAXUVMS_XLA_LOOPS"
+MODES = ("default", "one-kernel")  # default: XLA's own threshold
+
+
+def resolve(option: str | None) -> str:
+    """The mode the option (else ``JAXUVMS_XLA_LOOPS``, else ``"default"``) names; a value
+    not in ``MODES`` is refused with a ``ValueError`` naming the variable and the choices."""
+    if option is not None:
+        return option
+    value = os.environ.get(ENV, "default").strip().lower()
+    if value not in MODES:
+        raise ValueError(f"{ENV} must be one of {', '.join(MODES)}; got {value!r}")
+    return value
 
 
 def with_small_loops(xla_flags: str) -> str:

@@ -22,8 +22,9 @@ padded (copies of its last member, dropped afterwards), so every chunk has one s
 compile. Draws are made on the host from the member index (``uncertainty.sample_unit``), so
 results do not depend on the chunk size or device count (tested to 1e-9 in float64). After the
 first chunk (which compiles), ``workers`` chunks run at once on host threads: on a CPU, where
-one XLA call leaves the cores partly idle between its small kernels, that is the way to fill
-them (results identical, tested).
+one XLA call leaves the cores partly idle between its small kernels (and runs on one core
+when its loop is one kernel: ``jaxuvms --xla-loops one-kernel``, ``cli.xla_cpu``), that is the
+way to fill them (results identical, tested).
 
 Any model (``run_sweep(..., model=...)``, ``jaxuvms sweep --model NAME|FILE``): the task
 ``config.task`` carried over to the model (``studies.models.model_task``, default start zeros:
