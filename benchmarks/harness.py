@@ -37,16 +37,15 @@ from pathlib import Path
 
 SIMD_PREFIXES = ("sse4_2", "avx", "fma", "amx")  # also every avx512* and amx* flag
 
-# Every benchmark measures what the commands run: each rollout's loop as one XLA:CPU kernel
-# (jaxuvms.cli.xla_cpu), unless XLA_FLAGS sets the option itself. XLA reads it when JAX starts
-# its backend, after this import. XLA_FLAGS_GIVEN: the flags the script was started with.
-XLA_FLAGS_GIVEN = os.environ.get("XLA_FLAGS")
+# As the commands: with JAXUVMS_XLA_LOOPS=one-kernel each rollout's loop is one XLA:CPU kernel
+# (jaxuvms.cli.xla_cpu; XLA reads it when JAX starts its backend, after this import).
 try:
     from jaxuvms.cli import xla_cpu
 except ImportError:  # a baseline checkout (PYTHONPATH) from before the option
     pass
 else:
-    xla_cpu.enable()
+    if xla_cpu.resolve(None) == "one-kernel":
+        xla_cpu.enable()
 
 
 # --------------------------------------------------------------------------------------

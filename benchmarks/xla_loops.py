@@ -1,6 +1,6 @@
 #!/usr/bin/env python
-"""One kernel per loop against XLA's default: the closed loops with and without the option
-that the commands set (``jaxuvms.cli.xla_cpu``), in one run.
+"""One kernel per loop against XLA's default: the closed loops with and without the commands'
+opt-in ``--xla-loops one-kernel`` (``jaxuvms.cli.xla_cpu``), in one run.
 
     python benchmarks/xla_loops.py [--controllers BS NN DL] [--batches 1 64 1024]
         [--horizon 500] [--threads 2048] [--gradient NN DL] [--gradient-horizon 250]
@@ -99,11 +99,11 @@ def worker(args):
 
 def _environment(variant: str) -> dict:
     """This process's environment with the variant's ``XLA_FLAGS``: the flags it was started
-    with (``harness.XLA_FLAGS_GIVEN``) and the loop option."""
+    with and the loop option."""
     from jaxuvms.cli import xla_cpu
 
-    env = dict(os.environ)
-    given = harness.XLA_FLAGS_GIVEN or ""
+    env = {k: v for k, v in os.environ.items() if k != xla_cpu.ENV}
+    given = os.environ.get("XLA_FLAGS", "")
     env["XLA_FLAGS"] = xla_cpu.with_small_loops(given) if variant == "one_kernel" else (
         f"{given} --xla_backend_extra_options={xla_cpu.OPTION}=1024").strip()
     return env
@@ -130,7 +130,7 @@ def main(argv=None):
         ap.error("--batches: each >= 1; --threads: an even number >= 0")
     if args.worker:
         return worker(args)
-    if "--xla_backend_extra_options" in (harness.XLA_FLAGS_GIVEN or ""):
+    if "--xla_backend_extra_options" in os.environ.get("XLA_FLAGS", ""):
         ap.error("XLA_FLAGS sets --xla_backend_extra_options: this script sets it per worker")
     argv = list(sys.argv[1:] if argv is None else argv)
     configs = _configs(args)
