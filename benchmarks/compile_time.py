@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import subprocess
 import sys
 import time
 
@@ -234,22 +233,13 @@ def compare(res, args, argv):
         env = dict(os.environ)
         if path:
             env["PYTHONPATH"] = path + os.pathsep + env.get("PYTHONPATH", "")
-        workers[label] = subprocess.Popen(
-            [sys.executable, os.path.abspath(__file__), "--worker", *argv], env=env,
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    for label, proc in workers.items():
-        line = proc.stdout.readline().strip()
-        if line != "ready":
-            raise SystemExit(f"{label} worker failed (exit {proc.wait()})")
-
-    def ask(label, k):
-        workers[label].stdin.write(f"{k}\n")
-        workers[label].stdin.flush()
-        return float(workers[label].stdout.readline())
+        workers[label] = harness.Worker(label, __file__, argv, env)
+    for worker_ in workers.values():
+        worker_.lines()
 
     n_steps = args.horizons[0]
     for k, (name, path, batch) in enumerate(_configs(args)):
-        r = harness.interleaved({label: (lambda lb=label: ask(lb, k)) for label in workers},
+        r = harness.interleaved({label: (lambda w=w: w.ask(k)) for label, w in workers.items()},
                                 rounds=args.rounds, self_timed=True)
         per = batch * n_steps
         rec = {"controller": name, "path": path, "batch": batch, "n_steps": n_steps,
@@ -261,9 +251,8 @@ def compare(res, args, argv):
               f"{rec['this_median_us_per_member_step']:.2f} (this) vs "
               f"{rec['baseline_median_us_per_member_step']:.2f} (baseline) us per member-step,"
               f" rounds won {r['rounds_won']}, load {rec['loadavg'][0]:.1f}", flush=True)
-    for proc in workers.values():
-        proc.stdin.close()
-        proc.wait()
+    for w in workers.values():
+        w.close()
 
 
 def main(argv=None):

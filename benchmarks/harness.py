@@ -374,6 +374,41 @@ def interleaved(calls: dict, rounds: int, *, per_round=1, warmup_calls=1, warmup
             "best_s": {name: min(flat[name]) for name in names}, "rounds_won": won}
 
 
+class Worker:
+    """A worker process of a benchmark script (``python SCRIPT --worker ARGS``, environment
+    ``env``) that prints lines while it prepares, then ``ready``, then answers each line ``k``
+    written to it with one line (a time in seconds): ``lines()`` reads what it prints before
+    ``ready``, ``ask(k)`` sends ``k`` and returns the answer as a float, ``close()`` ends it.
+    A worker that stops early is a ``SystemExit`` naming it and its exit status."""
+
+    def __init__(self, label: str, script: str, argv, env=None):
+        self.label = label
+        self.proc = subprocess.Popen([sys.executable, os.path.abspath(script), "--worker",
+                                      *argv], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+
+    def _line(self) -> str:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise SystemExit(f"{self.label} worker failed (exit {self.proc.wait()})")
+        return line.strip()
+
+    def lines(self) -> list[str]:
+        out = []
+        while (line := self._line()) != "ready":
+            out.append(line)
+        return out
+
+    def ask(self, k: int) -> float:
+        self.proc.stdin.write(f"{k}\n")
+        self.proc.stdin.flush()
+        return float(self._line())
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
 def rounds_faster(result: dict, a: str, b: str) -> int:
     """In how many rounds of ``interleaved``'s ``result`` ``a``'s round median beat ``b``'s."""
     return sum(x < y for x, y in zip(result["round_median_s"][a], result["round_median_s"][b]))

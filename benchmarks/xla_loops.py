@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -140,30 +139,16 @@ def main(argv=None):
     for variant in VARIANTS:  # one after the other, so that their compile times are apart
         env = _environment(variant)
         res["worker_xla_flags"][variant] = env["XLA_FLAGS"]
-        proc = workers[variant] = subprocess.Popen(
-            [sys.executable, os.path.abspath(__file__), "--worker", *argv], env=env,
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        compiled[variant] = []
-        for _ in configs:
-            line = proc.stdout.readline()
-            if not line:
-                raise SystemExit(f"{variant} worker failed (exit {proc.wait()})")
-            compiled[variant].append(json.loads(line))
-            kind, name, batch, n_steps = configs[len(compiled[variant]) - 1]
+        workers[variant] = harness.Worker(variant, __file__, argv, env)
+        compiled[variant] = [json.loads(line) for line in workers[variant].lines()]
+        for (kind, name, batch, n_steps), rec in zip(configs, compiled[variant]):
             print(f"{variant}: {kind} {name} B={batch} T={n_steps} compiled in "
-                  f"{compiled[variant][-1]['compile_s']:.1f} s", flush=True)
-        if proc.stdout.readline().strip() != "ready":
-            raise SystemExit(f"{variant} worker failed (exit {proc.wait()})")
+                  f"{rec['compile_s']:.1f} s", flush=True)
         res.save()
-
-    def ask(variant, k):
-        workers[variant].stdin.write(f"{k}\n")
-        workers[variant].stdin.flush()
-        return float(workers[variant].stdout.readline())
 
     forward_us = {}
     for k, (kind, name, batch, n_steps) in enumerate(configs):
-        r = harness.interleaved({v: (lambda v=v: ask(v, k)) for v in VARIANTS},
+        r = harness.interleaved({v: (lambda w=workers[v]: w.ask(k)) for v in VARIANTS},
                                 rounds=args.rounds, self_timed=True)
         per = batch * n_steps
         rec = {"kind": kind, "controller": name, "batch": batch, "n_steps": n_steps,
@@ -193,9 +178,8 @@ def main(argv=None):
               f"{rec['compile_s']['one_kernel']:.1f} / {rec['compile_s']['xla_default']:.1f} s"
               f"{extra}; results differ by {rec['checksum_relative_difference']:.1e}; load "
               f"{rec['loadavg'][0]:.1f}", flush=True)
-    for proc in workers.values():
-        proc.stdin.close()
-        proc.wait()
+    for w in workers.values():
+        w.close()
 
 
 if __name__ == "__main__":
