@@ -17,11 +17,14 @@ member 34-40x, but its XLA compile 1.7-1.8x longer. A loop is then one kernel on
 a single call no longer spreads its batch over XLA's thread pool, so use several calls at once
 for several cores, as ``jaxuvms sweep --workers auto`` does (one chunk thread per core).
 
-Why not the default: LLVM can run out of memory compiling such a kernel. Known case: the
-closed loop called under ``jax.vmap`` without an enclosing ``jit`` (BS, four gain sets, 300
-steps: XLA's one-kernel module's LLVM IR is 5 MB, as for the same loop inside ``jit``, which
-compiles in 0.6 GB, but LLVM's code generation then grows past 22 GB; not located further).
-Until every program of the package is known to compile this way, it is opt-in.
+Why not the default: LLVM can run out of memory compiling such a kernel. Known case: BS's
+closed loop vmapped over four gain sets (300 steps) with plant and nominal model as arguments
+of the compiled program, called under ``jax.vmap`` alone or inside ``jit``: past 6 GB (22 GB
+when nothing stopped it), while the same program with the models closed over as constants
+compiles in 0.6 GB and one gain set with the models as arguments in 0.7 GB. XLA's one-kernel
+module reaches LLVM (5 MB of IR, 3.9 MB in the constant case), so the memory goes in LLVM's
+code generation; not located further. Until every program of the package is known to compile
+this way, it is opt-in.
 
 The option is read when JAX starts its CPU backend, i.e. at the first computation, so
 :func:`enable` must run before anything is computed (``main`` calls it before the command). An
