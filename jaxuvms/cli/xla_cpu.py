@@ -17,23 +17,16 @@ member 34-40x, but its XLA compile 1.7-1.8x longer. A loop is then one kernel on
 a single call no longer spreads its batch over XLA's thread pool, so use several calls at once
 for several cores, as ``jaxuvms sweep --workers auto`` does (one chunk thread per core).
 
-Why not the default: LLVM can run out of memory compiling such a kernel. Known case: BS's
-closed loop vmapped over four gain sets (300 steps) with plant and nominal model as arguments
-of the compiled program, called under ``jax.vmap`` alone or inside ``jit``: past 6 GB (22 GB
-when nothing stopped it), while the same program with the models closed over as constants
-compiles in 0.6 GB and one gain set with the models as arguments in 0.7 GB. XLA's one-kernel
-module reaches LLVM (5 MB of IR, 3.9 MB in the constant case), so the memory goes in LLVM's
-code generation; not located further. Until every program of the package is known to compile
-this way, it is opt-in.
+Why not the default: the compile can run out of memory for such a kernel. Known case: BS's
+closed loop vmapped over four gain sets (300 steps,
+``tests/control/test_closed_loop.py::test_unstable_gain_flags_its_member_and_leaves_the_others_unchanged``):
+with the option on, that test's process grew to 22 GB in XLA's compile and was killed. Until
+every program of the package is known to compile this way, it is opt-in.
 
 The option is read when JAX starts its CPU backend, i.e. at the first computation, so
 :func:`enable` must run before anything is computed (``main`` calls it before the command). An
 explicit ``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` is kept. From Python,
-do the same yourself before JAX computes anything::
-
-    import os
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_extra_options="
-                               "xla_cpu_small_while_loop_byte_threshold=1000000000")
+call :func:`enable` yourself before JAX computes anything.
 
 The key is one of XLA's backend options, which XLA hands to LLVM's option parser only when
 it does not start with ``xla_``: a jaxlib without the pass ignores it (jaxlib 0.4.32-0.6 had
