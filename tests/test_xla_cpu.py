@@ -14,21 +14,23 @@ from jaxuvms import cli
 from jaxuvms.cli import simulate as simulate_command
 from jaxuvms.cli import xla_cpu
 
-ONE_KERNEL = f"--xla_backend_extra_options={xla_cpu.OPTION}={xla_cpu.THRESHOLD}"
+ENTRIES = f"{xla_cpu.OPTION}={xla_cpu.THRESHOLD},{xla_cpu.SCHEDULER}=false"
+ONE_KERNEL = f"--xla_backend_extra_options={ENTRIES}"
 
 
 @pytest.mark.parametrize("given, expected", [
     ("", ONE_KERNEL),
     ("--xla_dump_to=/tmp/d", f"--xla_dump_to=/tmp/d {ONE_KERNEL}"),
     ("--xla_backend_extra_options=xla_cpu_a=1",
-     f"--xla_backend_extra_options=xla_cpu_a=1,{xla_cpu.OPTION}={xla_cpu.THRESHOLD}"),
-    # XLA reads the last --xla_backend_extra_options only: the option goes there
+     f"--xla_backend_extra_options=xla_cpu_a=1,{ENTRIES}"),
+    # XLA reads the last --xla_backend_extra_options only: the entries go there
     ("--xla_backend_extra_options=a=1 --xla_backend_extra_options=b=2 --x=1",
-     f"--xla_backend_extra_options=a=1 --xla_backend_extra_options=b=2,{xla_cpu.OPTION}="
-     f"{xla_cpu.THRESHOLD} --x=1"),
-    # the user's own threshold is kept
+     f"--xla_backend_extra_options=a=1 --xla_backend_extra_options=b=2,{ENTRIES} --x=1"),
+    # the user's own settings are kept, each on its own
     (f"--xla_backend_extra_options=b=2,{xla_cpu.OPTION}=1024",
-     f"--xla_backend_extra_options=b=2,{xla_cpu.OPTION}=1024"),
+     f"--xla_backend_extra_options=b=2,{xla_cpu.OPTION}=1024,{xla_cpu.SCHEDULER}=false"),
+    (f"--xla_backend_extra_options={xla_cpu.SCHEDULER}=true,{xla_cpu.OPTION}=1024",
+     f"--xla_backend_extra_options={xla_cpu.SCHEDULER}=true,{xla_cpu.OPTION}=1024"),
 ])
 def test_the_option_is_merged_into_the_flags_given(given, expected):
     assert xla_cpu.with_small_loops(given) == expected
@@ -86,33 +88,49 @@ def test_the_command_line_sets_it_before_jax_starts_its_backend():
     assert out.stdout.split()[-2:] == ["one", "kernel"]
 
 
+# BS's closed loop over four gain sets, the models as arguments: with the loop one kernel
+# and LLVM's machine scheduler on, XLA's compile of this program grew past 22 GB
 _CLOSED_LOOP = textwrap.dedent("""
     import json, jax, jax.numpy as jnp
     jax.config.update("jax_enable_x64", True)
-    from jaxuvms.control import DL, closed_loop, joint_task_initial_zeta, nominal_model
+    from jaxuvms.control import BS, closed_loop, joint_task_initial_zeta, nominal_model
     from jaxuvms.control import scenario_plant
     from jaxuvms.dynamics import State
     plant = scenario_plant()
     state0 = State(joint_task_initial_zeta(), jnp.zeros(9))
-    run = jax.jit(lambda g: closed_loop(DL, g, nominal_model(plant), plant, state0, 100).metrics)
-    compiled = run.lower(DL.default_params()).compile()
-    ise = compiled(DL.default_params()).ise
+    gains = jax.vmap(lambda s: BS.default_params().replace(
+        lambda2=BS.default_params().lambda2 * s))(jnp.asarray([1.0, 0.8, 100.0, 1.2]))
+    loop = lambda g, nominal, plant: closed_loop(BS, g, nominal, plant, state0, 300,
+                                                 decimation=10)
+    run = jax.jit(jax.vmap(loop, in_axes=(0, None, None)))
+    compiled = run.lower(gains, nominal_model(plant), plant).compile()
+    res = compiled(gains, nominal_model(plant), plant)
     print(json.dumps({"one_kernel": "xla_cpu_small_call" in compiled.as_text(),
-                      "ise": [float(x) for x in ise]}))
+                      "diverged": [bool(d) for d in res.diverged],
+                      "ise": [[float(x) for x in m] for m in res.metrics.ise]}))
 """)
+MEMORY_LIMIT = 8 << 30  # bytes of address space for the process that compiles it
+
+
+def _limit_memory():
+    import resource
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 
 def _run(xla_flags):
     env = dict(os.environ, XLA_FLAGS=xla_flags)
     out = subprocess.run([sys.executable, "-c", _CLOSED_LOOP], env=env, capture_output=True,
-                         text=True, timeout=600, check=True)
+                         text=True, timeout=600, check=True, preexec_fn=_limit_memory)
     return json.loads(out.stdout.splitlines()[-1])
 
 
-def test_xla_compiles_the_closed_loop_as_one_kernel_and_computes_the_same():
+def test_xla_compiles_the_closed_loop_as_one_kernel_in_bounded_memory_and_the_same():
     one = _run(xla_cpu.with_small_loops(""))
     # 0 switches XLA's pass off: every fused kernel called on its own, as for a large loop
     default = _run(f"--xla_backend_extra_options={xla_cpu.OPTION}=0")
     assert one["one_kernel"] and not default["one_kernel"]
-    assert one["ise"] == pytest.approx(default["ise"], rel=1e-12, abs=0)
-    assert all(x > 0 for x in one["ise"][6:])
+    # lambda2 x 100 diverges (test_closed_loop.py): the others' errors equal
+    assert one["diverged"] == default["diverged"] == [False, False, True, False]
+    for k in (0, 1, 3):
+        assert one["ise"][k] == pytest.approx(default["ise"][k], rel=1e-12, abs=0)
+        assert all(x > 0 for x in one["ise"][k][6:])

@@ -17,20 +17,27 @@ member 34-40x, but its XLA compile 1.7-1.8x longer. A loop is then one kernel on
 a single call no longer spreads its batch over XLA's thread pool, so use several calls at once
 for several cores, as ``jaxuvms sweep --workers auto`` does (one chunk thread per core).
 
-Why not the default: the compile can run out of memory for such a kernel. Known case: BS's
-closed loop vmapped over four gain sets (300 steps,
-``tests/control/test_closed_loop.py::test_unstable_gain_flags_its_member_and_leaves_the_others_unchanged``):
-with the option on, that test's process grew to 22 GB in XLA's compile and was killed. Until
-every program of the package is known to compile this way, it is opt-in.
+With the loop one kernel, the loop body is one LLVM function with basic blocks of tens of
+thousands of instructions, and LLVM's machine scheduler (``MachineScheduler``, after
+instruction selection) builds a dependence graph over each block. For BS's closed loop vmapped
+over four gain sets with the models as arguments (the program of
+``tests/control/test_closed_loop.py::test_unstable_gain_flags_its_member_and_leaves_the_others_unchanged``)
+that graph grew past 22 GB: a stack taken during the compile was in
+``ScheduleDAGMILive::schedule`` / ``SUnit::ComputeDepth``, after LLVM's IR optimisation had
+finished. ``one-kernel`` therefore also sets LLVM's ``-enable-misched=false``
+(``SCHEDULER``), and ``tests/test_xla_cpu.py`` compiles that program under an 8 GiB
+address-space limit. An out-of-order x86 core reorders instructions itself; what the
+scheduler's absence costs at run time is measured in ``benchmarks/xla_loops.py``.
 
 The option is read when JAX starts its CPU backend, i.e. at the first computation, so
 :func:`enable` must run before anything is computed (``main`` calls it before the command). An
-explicit ``xla_cpu_small_while_loop_byte_threshold`` in ``XLA_FLAGS`` is kept. From Python,
-call :func:`enable` yourself before JAX computes anything.
+explicit ``xla_cpu_small_while_loop_byte_threshold`` or ``-enable-misched`` in ``XLA_FLAGS``
+is kept. From Python, call :func:`enable` yourself before JAX computes anything.
 
-The key is one of XLA's backend options, which XLA hands to LLVM's option parser only when
-it does not start with ``xla_``: a jaxlib without the pass ignores it (jaxlib 0.4.32-0.6 had
-``--xla_cpu_use_thunk_runtime=false`` instead, a flag that stops a jaxlib which lacks it).
+Both are XLA backend options: XLA reads a key that starts with ``xla_`` itself and hands the
+others to LLVM's option parser (so ``-enable-misched`` keeps its dash). A jaxlib without the
+pass ignores the threshold (jaxlib 0.4.32-0.6 had ``--xla_cpu_use_thunk_runtime=false``
+instead, a flag that stops a jaxlib which lacks it).
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ import re
 
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
 THRESHOLD = 1_000_000_000  # bytes: larger than any rollout of this package accesses
+SCHEDULER = "-enable-misched"  # LLVM's machine scheduler (llvm/lib/CodeGen/MachineScheduler)
+ONE_KERNEL = {OPTION: str(THRESHOLD), SCHEDULER: "false"}
 _FLAG = "--xla_backend_extra_options="
 _EXTRA = re.compile(re.escape(_FLAG) + r"(\S*)")
 ENV = "JAXUVMS_XLA_LOOPS"
@@ -58,17 +67,19 @@ def resolve(option: str | None) -> str:
 
 
 def with_small_loops(xla_flags: str) -> str:
-    """``xla_flags`` (the value of ``XLA_FLAGS``) with ``OPTION=THRESHOLD`` among XLA's
-    backend options, merged into the last ``--xla_backend_extra_options`` given (XLA reads
-    only the last one); unchanged when that one already sets ``OPTION``."""
+    """``xla_flags`` (the value of ``XLA_FLAGS``) with every ``ONE_KERNEL`` entry among
+    XLA's backend options, merged into the last ``--xla_backend_extra_options`` given (XLA
+    reads only the last one); an entry whose key that one already sets is left as given."""
     given = list(_EXTRA.finditer(xla_flags))
-    if not given:
-        return f"{xla_flags} {_FLAG}{OPTION}={THRESHOLD}".strip()
-    last = given[-1]
-    entries = [e for e in last.group(1).split(",") if e]
-    if any(e.partition("=")[0] == OPTION for e in entries):
+    entries = [e for e in given[-1].group(1).split(",") if e] if given else []
+    keys = {e.partition("=")[0] for e in entries}
+    added = [f"{k}={v}" for k, v in ONE_KERNEL.items() if k not in keys]
+    if not added:
         return xla_flags
-    merged = _FLAG + ",".join(entries + [f"{OPTION}={THRESHOLD}"])
+    merged = _FLAG + ",".join(entries + added)
+    if not given:
+        return f"{xla_flags} {merged}".strip()
+    last = given[-1]
     return xla_flags[:last.start()] + merged + xla_flags[last.end():]
 
 
