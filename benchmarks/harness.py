@@ -37,8 +37,9 @@ from pathlib import Path
 
 SIMD_PREFIXES = ("sse4_2", "avx", "fma", "amx")  # also every avx512* and amx* flag
 
-# As the commands: with JAXUVMS_XLA_LOOPS=one-kernel each rollout's loop is one XLA:CPU kernel
+# As the commands: each rollout's loop one XLA:CPU kernel unless JAXUVMS_XLA_LOOPS=xla-default
 # (jaxuvms.cli.xla_cpu; XLA reads it when JAX starts its backend, after this import).
+GIVEN_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")  # as the script was started, before that
 try:
     from jaxuvms.cli import xla_cpu
 except ImportError:  # a baseline checkout (PYTHONPATH) from before the option

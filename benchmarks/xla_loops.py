@@ -1,15 +1,18 @@
 #!/usr/bin/env python
 """One kernel per loop against XLA's default: the closed loops with and without the commands'
-opt-in ``--xla-loops one-kernel`` (``jaxuvms.cli.xla_cpu``), in one run.
+``--xla-loops one-kernel`` (``jaxuvms.cli.xla_cpu``), in one run.
 
     python benchmarks/xla_loops.py [--controllers BS NN DL] [--batches 1 64 1024]
         [--horizon 500] [--threads 2048] [--gradient NN DL] [--gradient-horizon 250]
-        [--rounds 5] [--out FILE]
+        [--rounds 5] [--scheduled] [--out FILE]
 
-Two worker processes of this script, identical but for ``XLA_FLAGS``: ``one_kernel`` with
-``xla_cpu_small_while_loop_byte_threshold`` at ``xla_cpu.THRESHOLD`` (every rollout's ``while``
-loop compiled as one kernel), ``xla_default`` with it at 1024 bytes, XLA's own default (the
-thunk runtime's one call per fused kernel). Each compiles, cold (``jax.clear_caches()``), every
+Worker processes of this script, identical but for ``XLA_FLAGS``: ``one_kernel`` with the
+commands' option (``xla_cpu.ONE_KERNEL``: ``xla_cpu_small_while_loop_byte_threshold`` at
+``xla_cpu.THRESHOLD``, every rollout's ``while`` loop compiled as one kernel, and LLVM's machine
+scheduler off), ``xla_default`` with the threshold at 1024 bytes, XLA's own default (the thunk
+runtime's one call per fused kernel), and with ``--scheduled`` a third, ``one_kernel_scheduled``:
+the loops one kernel with LLVM's machine scheduler on, i.e. what switching the scheduler off
+costs or saves. Each compiles, cold (``jax.clear_caches()``), every
 program of ``compile_time.programs`` on the seed's ``UVMSParams`` (what the commands run),
 records its compile time (trace, lowering and XLA together) and checks its result against the
 other worker's; then both are timed in interleaved rounds (``harness.interleaved``), one call
@@ -39,7 +42,7 @@ import harness
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DECIMATION = 50
-VARIANTS = ("one_kernel", "xla_default")
+BASELINE = "xla_default"
 
 
 def _configs(args) -> list[tuple]:
@@ -97,15 +100,19 @@ def worker(args):
 
 
 def _environment(variant: str) -> dict:
-    """This process's environment with the variant's ``XLA_FLAGS``: the flags it was started
-    with and the loop option."""
+    """This process's environment with the variant's ``XLA_FLAGS``: the flags this script was
+    started with and the variant's backend options (``JAXUVMS_XLA_LOOPS=xla-default``, so that
+    ``harness`` adds nothing)."""
     from jaxuvms.cli import xla_cpu
 
-    env = {k: v for k, v in os.environ.items() if k != xla_cpu.ENV}
-    given = os.environ.get("XLA_FLAGS", "")
-    env["XLA_FLAGS"] = xla_cpu.with_small_loops(given) if variant == "one_kernel" else (
-        f"{given} --xla_backend_extra_options={xla_cpu.OPTION}=1024").strip()
-    return env
+    given = harness.GIVEN_XLA_FLAGS
+    extra = {"one_kernel": None,
+             "one_kernel_scheduled": f"{xla_cpu.SCHEDULER}=true",
+             BASELINE: f"{xla_cpu.OPTION}=1024"}[variant]
+    if extra is not None:
+        given = f"{given} --xla_backend_extra_options={extra}".strip()
+    flags = xla_cpu.with_small_loops(given) if variant != BASELINE else given
+    return dict(os.environ, XLA_FLAGS=flags, **{xla_cpu.ENV: "xla-default"})
 
 
 def main(argv=None):
@@ -119,6 +126,8 @@ def main(argv=None):
                     help="controllers whose checkpointed gradient is measured at B = 1")
     ap.add_argument("--gradient-horizon", type=int, default=250)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--scheduled", action="store_true",
+                    help="also time the loops one kernel with LLVM's machine scheduler on")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "xla_loops.json"))
     args = ap.parse_args(argv)
@@ -129,14 +138,16 @@ def main(argv=None):
         ap.error("--batches: each >= 1; --threads: an even number >= 0")
     if args.worker:
         return worker(args)
-    if "--xla_backend_extra_options" in os.environ.get("XLA_FLAGS", ""):
+    if "--xla_backend_extra_options" in harness.GIVEN_XLA_FLAGS:
         ap.error("XLA_FLAGS sets --xla_backend_extra_options: this script sets it per worker")
     argv = list(sys.argv[1:] if argv is None else argv)
+    variants = ("one_kernel",) + (("one_kernel_scheduled",) if args.scheduled else ()) + (
+        BASELINE,)
     configs = _configs(args)
     res = harness.Results(args.out, "xla_loops.py", argv, programs=[], worker_xla_flags={})
     print(harness.describe(res["machine"]), flush=True)
     workers, compiled = {}, {}
-    for variant in VARIANTS:  # one after the other, so that their compile times are apart
+    for variant in variants:  # one after the other, so that their compile times are apart
         env = _environment(variant)
         res["worker_xla_flags"][variant] = env["XLA_FLAGS"]
         workers[variant] = harness.Worker(variant, __file__, argv, env)
@@ -148,35 +159,40 @@ def main(argv=None):
 
     forward_us = {}
     for k, (kind, name, batch, n_steps) in enumerate(configs):
-        r = harness.interleaved({v: (lambda w=workers[v]: w.ask(k)) for v in VARIANTS},
+        r = harness.interleaved({v: (lambda w=workers[v]: w.ask(k)) for v in variants},
                                 rounds=args.rounds, self_timed=True)
         per = batch * n_steps
+        checksums = {v: compiled[v][k]["checksum"] for v in variants}
         rec = {"kind": kind, "controller": name, "batch": batch, "n_steps": n_steps,
-               "timing": r, "loadavg": list(os.getloadavg()),
-               "checksums": {v: compiled[v][k]["checksum"] for v in VARIANTS},
-               "checksum_relative_difference": abs(
-                   compiled["one_kernel"][k]["checksum"] / compiled["xla_default"][k]["checksum"]
-                   - 1.0),
-               "compile_s": {v: compiled[v][k]["compile_s"] for v in VARIANTS},
-               "median_us_per_member_step": {v: r["median_s"][v] / per * 1e6 for v in VARIANTS}}
+               "timing": r, "loadavg": list(os.getloadavg()), "checksums": checksums,
+               "checksum_relative_difference": max(abs(c / checksums[BASELINE] - 1.0)
+                                                   for c in checksums.values()),
+               "compile_s": {v: compiled[v][k]["compile_s"] for v in variants},
+               "median_us_per_member_step": {v: r["median_s"][v] / per * 1e6 for v in variants},
+               "rounds_one_kernel_faster": harness.rounds_faster(r, "one_kernel", BASELINE)}
         us = rec["median_us_per_member_step"]
-        rec["xla_default_over_one_kernel"] = us["xla_default"] / us["one_kernel"]
+        rec["xla_default_over_one_kernel"] = us[BASELINE] / us["one_kernel"]
         if kind == "forward":
             forward_us[(name, n_steps)] = us
         if kind == "gradient" and (name, n_steps) in forward_us:
             rec["gradient_over_forward"] = {v: us[v] / forward_us[(name, n_steps)][v]
-                                            for v in VARIANTS}
-        res.add("programs", rec)
-        extra = ""
+                                            for v in variants}
+        line = (f"{kind:8s} {name:3s} B={batch:4d} T={n_steps:4d}: us per member-step one "
+                f"kernel {us['one_kernel']:8.2f}, XLA default {us[BASELINE]:8.2f} "
+                f"({rec['xla_default_over_one_kernel']:.2f}x), one kernel faster in "
+                f"{rec['rounds_one_kernel_faster']}/{args.rounds} rounds; compile "
+                f"{rec['compile_s']['one_kernel']:.1f} / {rec['compile_s'][BASELINE]:.1f} s")
         if "gradient_over_forward" in rec:
             g = rec["gradient_over_forward"]
-            extra = (f"; over the forward {g['one_kernel']:.2f}x / {g['xla_default']:.2f}x")
-        print(f"{kind:8s} {name:3s} B={batch:4d} T={n_steps:4d}: us per member-step one kernel "
-              f"{us['one_kernel']:8.2f}, XLA default {us['xla_default']:8.2f} "
-              f"({rec['xla_default_over_one_kernel']:.2f}x), rounds won "
-              f"{r['rounds_won']['one_kernel']}/{args.rounds}; compile "
-              f"{rec['compile_s']['one_kernel']:.1f} / {rec['compile_s']['xla_default']:.1f} s"
-              f"{extra}; results differ by {rec['checksum_relative_difference']:.1e}; load "
+            line += f"; over the forward {g['one_kernel']:.2f}x / {g[BASELINE]:.2f}x"
+        if args.scheduled:
+            rec["rounds_unscheduled_faster"] = harness.rounds_faster(
+                r, "one_kernel", "one_kernel_scheduled")
+            line += (f"; scheduler on {us['one_kernel_scheduled']:.2f} us (off faster in "
+                     f"{rec['rounds_unscheduled_faster']}/{args.rounds}), compile "
+                     f"{rec['compile_s']['one_kernel_scheduled']:.1f} s")
+        res.add("programs", rec)
+        print(f"{line}; results differ by {rec['checksum_relative_difference']:.1e}; load "
               f"{rec['loadavg'][0]:.1f}", flush=True)
     for w in workers.values():
         w.close()

@@ -4,9 +4,11 @@ The CLI's persistent compilation cache is off for the suite (commands run in-pro
 subprocesses here; a cache would make a test's compile path depend on earlier runs):
 tests/test_compile_cache.py switches it on where it is tested.
 
-The CLI's opt-in ``--xla-loops one-kernel`` is off for the commands the tests start
-(``JAXUVMS_XLA_LOOPS`` removed): XLA runs with its own settings unless ``XLA_FLAGS`` says
-otherwise; tests/test_xla_cpu.py tests the option.
+The suite runs the library as a Python user gets it, with XLA's own settings: the commands'
+default ``--xla-loops one-kernel`` is switched off for the commands the tests run
+(``JAXUVMS_XLA_LOOPS=xla-default``; in-process it would only rewrite this process's
+``XLA_FLAGS`` for the subprocesses of later tests). tests/test_xla_cpu.py tests the option and a
+command under it.
 """
 
 import os
@@ -17,7 +19,7 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("JAXUVMS_COMPILE_CACHE", "off")
-os.environ.pop("JAXUVMS_XLA_LOOPS", None)
+os.environ["JAXUVMS_XLA_LOOPS"] = "xla-default"
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
-"""The commands' opt-in XLA:CPU option (each rollout's loop as one kernel): how it is merged
-into ``XLA_FLAGS``, when the command line sets it (before JAX starts), that XLA applies it to a
-closed loop and computes the same numbers."""
+"""The commands' XLA:CPU option (each rollout's loop as one kernel, their default): how it is
+merged into ``XLA_FLAGS``, when the command line sets it (before JAX starts), that XLA applies
+it to a closed loop, compiles it in bounded memory and computes the same numbers."""
 
 import json
 import os
@@ -43,18 +43,20 @@ def test_enable_sets_the_environment():
     assert xla_cpu.enable(environ) == environ["XLA_FLAGS"] == ONE_KERNEL
 
 
-def test_the_command_line_sets_it_when_asked_and_only_then(monkeypatch):
+def test_the_command_line_sets_it_unless_told_otherwise(monkeypatch):
     seen = []
     monkeypatch.setattr(xla_cpu, "enable", lambda: seen.append("enable"))
     monkeypatch.setattr(simulate_command, "cmd_simulate", lambda args: 0)
+    monkeypatch.delenv(xla_cpu.ENV)  # conftest sets xla-default for the suite
     assert cli.main(["simulate"]) == 0
-    assert cli.main(["--xla-loops", "default", "simulate"]) == 0
-    assert seen == []
     assert cli.main(["--xla-loops", "one-kernel", "simulate"]) == 0
-    monkeypatch.setenv(xla_cpu.ENV, "one-kernel")
-    assert cli.main(["simulate"]) == 0
-    assert cli.main(["--xla-loops", "default", "simulate"]) == 0  # the option wins
     assert seen == ["enable", "enable"]
+    assert cli.main(["--xla-loops", "xla-default", "simulate"]) == 0
+    monkeypatch.setenv(xla_cpu.ENV, "xla-default")
+    assert cli.main(["simulate"]) == 0
+    assert seen == ["enable", "enable"]
+    assert cli.main(["--xla-loops", "one-kernel", "simulate"]) == 0  # the option wins
+    assert seen == ["enable", "enable", "enable"]
 
 
 def test_a_bad_environment_value_is_a_usage_error_naming_the_choices(monkeypatch, capsys):
@@ -63,7 +65,7 @@ def test_a_bad_environment_value_is_a_usage_error_naming_the_choices(monkeypatch
         cli.main(["simulate"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert xla_cpu.ENV in err and "default, one-kernel" in err and "'fast'" in err
+    assert xla_cpu.ENV in err and "one-kernel, xla-default" in err and "'fast'" in err
 
 
 def test_the_command_line_sets_it_before_jax_starts_its_backend():
@@ -80,7 +82,7 @@ def test_the_command_line_sets_it_before_jax_starts_its_backend():
             return 0
 
         simulate.cmd_simulate = probe
-        cli.main(["--xla-loops", "one-kernel", "simulate"])
+        cli.main(["simulate"])
     """)
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", xla_cpu.ENV)}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
@@ -134,3 +136,19 @@ def test_xla_compiles_the_closed_loop_as_one_kernel_in_bounded_memory_and_the_sa
     for k in (0, 1, 3):
         assert one["ise"][k] == pytest.approx(default["ise"][k], rel=1e-12, abs=0)
         assert all(x > 0 for x in one["ise"][k][6:])
+
+
+def test_the_main_job_runs_one_kernel_by_default(tmp_path):
+    """``jaxuvms reproduce`` (BS, 0.5 s) with neither the option nor the variable: its manifest
+    records the flags it ran under, its summary a run that tracked."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", xla_cpu.ENV)}
+    subprocess.run([sys.executable, "-m", "jaxuvms", "reproduce", "--duration", "0.5",
+                    "--controllers", "BS", "--no-bench", "--no-tasks", "--out", str(tmp_path)],
+                   env=env, capture_output=True, text=True, timeout=600, check=True)
+    info = json.loads((tmp_path / "manifest.json").read_text())["info"]
+    assert info["xla_flags"] == xla_cpu.with_small_loops("")
+    runs = json.loads((tmp_path / "summary.json").read_text())["runs"]
+    assert {run["controller"] for run in runs} == {"BS"}
+    for run in runs:  # the default mismatch and the matched plant
+        assert not run["diverged"]
+        assert all(0 < v < 1e-3 for v in run["metrics"]["ise"].values()), run["metrics"]["ise"]

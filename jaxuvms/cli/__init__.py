@@ -32,9 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "$JAXUVMS_COMPILE_CACHE, else ~/.cache/jaxuvms/xla)")
     parser.add_argument("--xla-loops", choices=xla_cpu.MODES, default=None,
                         help="one-kernel: XLA:CPU compiles each rollout's loop as one kernel "
-                             "(one trajectory ~12-16x faster, gradients' compile ~1.7x longer; "
-                             "jaxuvms/cli/xla_cpu.py; default: $JAXUVMS_XLA_LOOPS, else XLA's "
-                             "default)")
+                             "(one trajectory ~12-16x faster than xla-default, XLA's own "
+                             "setting; jaxuvms/cli/xla_cpu.py; default: $JAXUVMS_XLA_LOOPS, "
+                             "else one-kernel)")
     parser.add_argument("--progress", choices=progress.MODES, default=None,
                         help="how long phases (compilation included) show their progress: a "
                              "bar with ETA on a terminal (needs tqdm: the 'progress' extra), "

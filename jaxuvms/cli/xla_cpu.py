@@ -1,5 +1,7 @@
-"""XLA:CPU compiling each rollout's ``while`` loop as one kernel: ``jaxuvms --xla-loops
-one-kernel <command>`` (or ``JAXUVMS_XLA_LOOPS=one-kernel``); off by default.
+"""XLA:CPU compiling each rollout's ``while`` loop as one kernel: the commands' default
+(``jaxuvms --xla-loops one-kernel``); ``--xla-loops xla-default`` or
+``JAXUVMS_XLA_LOOPS=xla-default`` leaves XLA's own setting. The library itself does not change
+XLA's settings: from Python, call :func:`enable` before JAX computes anything.
 
 Since JAX 0.4.32 XLA:CPU executes a program as a sequence of "thunks", one per fused kernel,
 called one after another by a runtime; a closed-loop step of this package is more than a
@@ -32,7 +34,7 @@ scheduler's absence costs at run time is measured in ``benchmarks/xla_loops.py``
 The option is read when JAX starts its CPU backend, i.e. at the first computation, so
 :func:`enable` must run before anything is computed (``main`` calls it before the command). An
 explicit ``xla_cpu_small_while_loop_byte_threshold`` or ``-enable-misched`` in ``XLA_FLAGS``
-is kept. From Python, call :func:`enable` yourself before JAX computes anything.
+is kept.
 
 Both are XLA backend options: XLA reads a key that starts with ``xla_`` itself and hands the
 others to LLVM's option parser (so ``-enable-misched`` keeps its dash). A jaxlib without the
@@ -52,15 +54,16 @@ ONE_KERNEL = {OPTION: str(THRESHOLD), SCHEDULER: "false"}
 _FLAG = "--xla_backend_extra_options="
 _EXTRA = re.compile(re.escape(_FLAG) + r"(\S*)")
 ENV = "JAXUVMS_XLA_LOOPS"
-MODES = ("default", "one-kernel")  # default: XLA's own threshold
+MODES = ("one-kernel", "xla-default")  # the first is the commands' default
 
 
 def resolve(option: str | None) -> str:
-    """The mode the option (else ``JAXUVMS_XLA_LOOPS``, else ``"default"``) names; a value
-    not in ``MODES`` is refused with a ``ValueError`` naming the variable and the choices."""
+    """The mode the option (else ``JAXUVMS_XLA_LOOPS``, else ``"one-kernel"``) names; a
+    value not in ``MODES`` is refused with a ``ValueError`` naming the variable and the
+    choices."""
     if option is not None:
         return option
-    value = os.environ.get(ENV, "default").strip().lower()
+    value = os.environ.get(ENV, MODES[0]).strip().lower()
     if value not in MODES:
         raise ValueError(f"{ENV} must be one of {', '.join(MODES)}; got {value!r}")
     return value

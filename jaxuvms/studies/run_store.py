@@ -51,7 +51,8 @@ _UNREADABLE = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile)
 
 
 def chunk_digest(arrays: dict) -> str:
-    """SHA-256 of a saved file's arrays (a sweep's chunk, a tuning state) (name, dtype, shape and bytes of each, in name order)."""
+    """SHA-256 of a saved file's arrays (a sweep's chunk, a tuning state): name, dtype, shape
+    and bytes of each, in name order."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         value = np.ascontiguousarray(arrays[name])
@@ -155,9 +156,11 @@ class RunFolder:
 
 def write_manifest(path: Path, identity: dict):
     """Write ``manifest.json``: ``identity`` (what the run is, compared on resume) and ``info``
-    (JAX's version and backend, the time; not compared), atomically."""
+    (JAX's version and backend, the process's ``XLA_FLAGS``, the time; not
+    compared), atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     info = {"jax": jax.__version__, "backend": jax.default_backend(),
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write_text(path, json.dumps({"identity": identity, "info": info}, indent=2) + "\n")
 

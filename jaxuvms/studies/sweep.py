@@ -23,8 +23,8 @@ compile. Draws are made on the host from the member index (``uncertainty.sample_
 results do not depend on the chunk size or device count (tested to 1e-9 in float64). After the
 first chunk (which compiles), ``workers`` chunks run at once on host threads: on a CPU, where
 one XLA call leaves the cores partly idle between its small kernels (and runs on one core
-when its loop is one kernel: ``jaxuvms --xla-loops one-kernel``, ``cli.xla_cpu``), that is the
-way to fill them (results identical, tested).
+when its loop is one kernel, the commands' default: ``cli.xla_cpu``), that is the way to fill
+them (results identical, tested).
 
 Any model (``run_sweep(..., model=...)``, ``jaxuvms sweep --model NAME|FILE``): the task
 ``config.task`` carried over to the model (``studies.models.model_task``, default start zeros:
@@ -43,8 +43,8 @@ manifest has neither) is refused on resume naming the entry. The seed (``model=N
 before.
 
 Chunk files (``jaxuvms.studies.run_store.RunFolder``). With an output folder, each finished
-chunk is written to ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then rename) with the
-SHA-256 of its arrays inside it (``sha256``), beside ``manifest.json`` (task and its scenario
+chunk is written to ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then
+rename) with the SHA-256 of its arrays inside it (``sha256``), beside ``manifest.json`` (task and its scenario
 text, nominal model, spec, seed, members, horizon, dt, dtype, chunk, controllers, SHA-256 of
 each controller's gains). The checksum lives in the chunk's own file, not in the manifest, so
 workers on threads or on several processes sharing the folder never rewrite one file in turn
@@ -66,8 +66,8 @@ replaces the old one when its first chunk is saved.
 Several hosts (``jax.distributed``). Members are independent, so no collective is needed
 until the report: start the same command on every process with a shared output folder. From
 the command line, ``jaxuvms sweep --coordinator HOST:PORT --num-processes N --process-id I``
-(or ``--cluster auto`` under Slurm or Open MPI) joins the cluster first (``jaxuvms.studies.cluster``;
-recipe and tested cases in ``docs/cluster.md``); from Python, call
+(or ``--cluster auto`` under Slurm or Open MPI) joins the cluster first
+(``jaxuvms.studies.cluster``; recipe and tested cases in ``docs/cluster.md``); from Python, call
 ``jax.distributed.initialize()`` before anything else::
 
     import jax; jax.distributed.initialize()
