@@ -14,10 +14,11 @@ threshold to ``THRESHOLD``, so every rollout of this package runs that way, what
 
 What it changes (``python benchmarks/xla_loops.py``; benchmarks/README.md, "One kernel per
 loop"): the same numbers, one trajectory 12-16x faster (the closed loops ~10 us per 1 ms step
-instead of 100-160), 64 members 1.9-3.9x, 1024 members 1.4x, the checkpointed gradient at one
-member 34-40x, but its XLA compile 1.7-1.8x longer. A loop is then one kernel on one thread:
-a single call no longer spreads its batch over XLA's thread pool, so use several calls at once
-for several cores, as ``jaxuvms sweep --workers auto`` does (one chunk thread per core).
+instead of 100-160), 64 members 2-4x, 1024 members 1.4x, the checkpointed gradient at one
+member 34-40x, but its XLA compile 1.1-1.8x longer (two runs on one machine). A loop is then
+one kernel on one thread: a single call no longer spreads its batch over XLA's thread pool, so
+use several calls at once for several cores, as ``jaxuvms sweep --workers auto`` does (one
+chunk thread per core).
 
 With the loop one kernel, the loop body is one LLVM function with basic blocks of tens of
 thousands of instructions, and LLVM's machine scheduler (``MachineScheduler``, after
