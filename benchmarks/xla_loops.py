@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """One kernel per loop against XLA's default: the closed loops with and without the commands'
-``--xla-loops one-kernel`` (``jaxuvms.cli.xla_cpu``), in one run.
+``--loops one-kernel`` (``jaxuvms.cli.xla_cpu``), in one run.
 
     python benchmarks/xla_loops.py [--controllers BS NN DL] [--batches 1 64 1024]
         [--horizon 500] [--threads 2048] [--gradient NN DL] [--gradient-horizon 250]

@@ -5,7 +5,7 @@ subprocesses here; a cache would make a test's compile path depend on earlier ru
 tests/test_compile_cache.py switches it on where it is tested.
 
 The suite runs the library as a Python user gets it, with XLA's own settings: the commands'
-default ``--xla-loops one-kernel`` is switched off for the commands the tests run
+default ``--loops one-kernel`` is switched off for the commands the tests run
 (``JAXUVMS_XLA_LOOPS=xla-default``; in-process it would only rewrite this process's
 ``XLA_FLAGS`` for the subprocesses of later tests). tests/test_xla_cpu.py tests the option and a
 command under it.

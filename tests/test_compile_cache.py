@@ -44,6 +44,24 @@ def test_the_command_line_enables_the_folder_it_is_given(monkeypatch, tmp_path):
     assert seen == [tmp_path / "c", None]
 
 
+def _options(parser):
+    """Every option string of ``parser`` and of its subcommands' parsers."""
+    for action in parser._actions:
+        yield from action.option_strings
+        if isinstance(action.choices, dict):  # the subcommands: name -> parser
+            for sub in action.choices.values():
+                yield from _options(sub)
+
+
+def test_no_command_line_option_enters_jax_cache_keys():
+    """JAX adds every ``sys.argv`` entry that starts with ``--xla`` to its cache keys
+    (``jax._src.cache_key``): such an option would make a command miss the entries the same
+    command wrote without it."""
+    options = set(_options(cli.build_parser()))
+    assert "--loops" in options and "--out" in options  # subcommands' options are read too
+    assert not [o for o in options if o.startswith("--xla")]
+
+
 def test_a_second_process_loads_the_compiled_program_from_the_cache(tmp_path):
     script = textwrap.dedent("""
         import logging, sys

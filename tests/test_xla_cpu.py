@@ -49,13 +49,13 @@ def test_the_command_line_sets_it_unless_told_otherwise(monkeypatch):
     monkeypatch.setattr(simulate_command, "cmd_simulate", lambda args: 0)
     monkeypatch.delenv(xla_cpu.ENV)  # conftest sets xla-default for the suite
     assert cli.main(["simulate"]) == 0
-    assert cli.main(["--xla-loops", "one-kernel", "simulate"]) == 0
+    assert cli.main(["--loops", "one-kernel", "simulate"]) == 0
     assert seen == ["enable", "enable"]
-    assert cli.main(["--xla-loops", "xla-default", "simulate"]) == 0
+    assert cli.main(["--loops", "xla-default", "simulate"]) == 0
     monkeypatch.setenv(xla_cpu.ENV, "xla-default")
     assert cli.main(["simulate"]) == 0
     assert seen == ["enable", "enable"]
-    assert cli.main(["--xla-loops", "one-kernel", "simulate"]) == 0  # the option wins
+    assert cli.main(["--loops", "one-kernel", "simulate"]) == 0  # the option wins
     assert seen == ["enable", "enable", "enable"]
 
 

@@ -30,7 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--compile-cache", metavar="DIR|off", default=None,
                         help="folder of JAX's persistent compilation cache, or 'off' (default: "
                              "$JAXUVMS_COMPILE_CACHE, else ~/.cache/jaxuvms/xla)")
-    parser.add_argument("--xla-loops", choices=xla_cpu.MODES, default=None,
+    # no option may start with --xla: JAX hashes such command-line arguments into its
+    # compilation-cache keys, so `--xla-... X` would miss every entry the default wrote
+    parser.add_argument("--loops", choices=xla_cpu.MODES, default=None,
                         help="one-kernel: XLA:CPU compiles each rollout's loop as one kernel "
                              "(one trajectory ~12-16x faster than xla-default, XLA's own "
                              "setting; jaxuvms/cli/xla_cpu.py; default: $JAXUVMS_XLA_LOOPS, "
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if xla_cpu.resolve(args.xla_loops) == "one-kernel":
+        if xla_cpu.resolve(args.loops) == "one-kernel":
             xla_cpu.enable()  # before anything computes: XLA reads it when JAX starts
     except ValueError as exc:
         parser.error(str(exc))

@@ -1,5 +1,5 @@
 """XLA:CPU compiling each rollout's ``while`` loop as one kernel: the commands' default
-(``jaxuvms --xla-loops one-kernel``); ``--xla-loops xla-default`` or
+(``jaxuvms --loops one-kernel``); ``--loops xla-default`` or
 ``JAXUVMS_XLA_LOOPS=xla-default`` leaves XLA's own setting. The library itself does not change
 XLA's settings: from Python, call :func:`enable` before JAX computes anything.
 
