@@ -90,28 +90,35 @@ def test_the_command_line_sets_it_before_jax_starts_its_backend():
     assert out.stdout.split()[-2:] == ["one", "kernel"]
 
 
-# BS's closed loop over four gain sets, the models as arguments: with the loop one kernel
-# and LLVM's machine scheduler on, XLA's compile of this program grew past 22 GB
+# "DL": DL's closed loop, the models closed over. "BS-gains": BS's closed loop over four gain
+# sets, the models as arguments: with the loop one kernel and LLVM's machine scheduler on,
+# XLA's compile of this program grew past 22 GB.
 _CLOSED_LOOP = textwrap.dedent("""
-    import json, jax, jax.numpy as jnp
+    import json, sys, jax, jax.numpy as jnp
     jax.config.update("jax_enable_x64", True)
-    from jaxuvms.control import BS, closed_loop, joint_task_initial_zeta, nominal_model
+    from jaxuvms.control import BS, DL, closed_loop, joint_task_initial_zeta, nominal_model
     from jaxuvms.control import scenario_plant
     from jaxuvms.dynamics import State
     plant = scenario_plant()
     state0 = State(joint_task_initial_zeta(), jnp.zeros(9))
-    gains = jax.vmap(lambda s: BS.default_params().replace(
-        lambda2=BS.default_params().lambda2 * s))(jnp.asarray([1.0, 0.8, 100.0, 1.2]))
-    loop = lambda g, nominal, plant: closed_loop(BS, g, nominal, plant, state0, 300,
-                                                 decimation=10)
-    run = jax.jit(jax.vmap(loop, in_axes=(0, None, None)))
-    compiled = run.lower(gains, nominal_model(plant), plant).compile()
-    res = compiled(gains, nominal_model(plant), plant)
+    if sys.argv[1] == "DL":
+        run = jax.jit(lambda g: closed_loop(DL, g, nominal_model(plant), plant, state0, 100))
+        args = (DL.default_params(),)
+    else:
+        gains = jax.vmap(lambda s: BS.default_params().replace(
+            lambda2=BS.default_params().lambda2 * s))(jnp.asarray([1.0, 0.8, 100.0, 1.2]))
+        loop = lambda g, nominal, plant: closed_loop(BS, g, nominal, plant, state0, 300,
+                                                     decimation=10)
+        run = jax.jit(jax.vmap(loop, in_axes=(0, None, None)))
+        args = (gains, nominal_model(plant), plant)
+    compiled = run.lower(*args).compile()
+    res = compiled(*args)
     print(json.dumps({"one_kernel": "xla_cpu_small_call" in compiled.as_text(),
-                      "diverged": [bool(d) for d in res.diverged],
-                      "ise": [[float(x) for x in m] for m in res.metrics.ise]}))
+                      "diverged": [bool(d) for d in jnp.atleast_1d(res.diverged)],
+                      "ise": [[float(x) for x in m] for m in jnp.atleast_2d(res.metrics.ise)]}))
 """)
 MEMORY_LIMIT = 8 << 30  # bytes of address space for the process that compiles it
+STABLE = {"DL": (0,), "BS-gains": (0, 1, 3)}  # BS-gains: lambda2 x 100 diverges
 
 
 def _limit_memory():
@@ -119,21 +126,23 @@ def _limit_memory():
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
 
 
-def _run(xla_flags):
+def _run(program, xla_flags):
     env = dict(os.environ, XLA_FLAGS=xla_flags)
-    out = subprocess.run([sys.executable, "-c", _CLOSED_LOOP], env=env, capture_output=True,
-                         text=True, timeout=600, check=True, preexec_fn=_limit_memory)
+    out = subprocess.run([sys.executable, "-c", _CLOSED_LOOP, program], env=env,
+                         capture_output=True, text=True, timeout=600, check=True,
+                         preexec_fn=_limit_memory)
     return json.loads(out.stdout.splitlines()[-1])
 
 
-def test_xla_compiles_the_closed_loop_as_one_kernel_in_bounded_memory_and_the_same():
-    one = _run(xla_cpu.with_small_loops(""))
+@pytest.mark.parametrize("program", sorted(STABLE))
+def test_xla_compiles_the_closed_loop_as_one_kernel_in_bounded_memory_and_the_same(program):
+    one = _run(program, xla_cpu.with_small_loops(""))
     # 0 switches XLA's pass off: every fused kernel called on its own, as for a large loop
-    default = _run(f"--xla_backend_extra_options={xla_cpu.OPTION}=0")
+    default = _run(program, f"--xla_backend_extra_options={xla_cpu.OPTION}=0")
     assert one["one_kernel"] and not default["one_kernel"]
-    # lambda2 x 100 diverges (test_closed_loop.py): the others' errors equal
-    assert one["diverged"] == default["diverged"] == [False, False, True, False]
-    for k in (0, 1, 3):
+    assert one["diverged"] == default["diverged"]
+    assert [k for k, d in enumerate(one["diverged"]) if not d] == list(STABLE[program])
+    for k in STABLE[program]:  # the members that stay stable: equal errors
         assert one["ise"][k] == pytest.approx(default["ise"][k], rel=1e-12, abs=0)
         assert all(x > 0 for x in one["ise"][k][6:])
 
