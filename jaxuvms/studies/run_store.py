@@ -156,8 +156,8 @@ class RunFolder:
 
 def write_manifest(path: Path, identity: dict):
     """Write ``manifest.json``: ``identity`` (what the run is, compared on resume) and ``info``
-    (JAX's version and backend, the process's ``XLA_FLAGS``, the time; not
-    compared), atomically."""
+    (JAX's version and backend, the process's ``XLA_FLAGS``, the time; not compared),
+    atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     info = {"jax": jax.__version__, "backend": jax.default_backend(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),

@@ -44,14 +44,15 @@ before.
 
 Chunk files (``jaxuvms.studies.run_store.RunFolder``). With an output folder, each finished
 chunk is written to ``chunks/<controller>/chunk_<c>.npz`` (atomically: temporary file, then
-rename) with the SHA-256 of its arrays inside it (``sha256``), beside ``manifest.json`` (task and its scenario
-text, nominal model, spec, seed, members, horizon, dt, dtype, chunk, controllers, SHA-256 of
-each controller's gains). The checksum lives in the chunk's own file, not in the manifest, so
-workers on threads or on several processes sharing the folder never rewrite one file in turn
-(no lost update, no lock), and a chunk and its checksum appear together with one rename.
-Everything that can fail before a chunk runs is checked first (the config, the gains, the
-folder, and every draw of the spec: ``uncertainty.check_draws``), and the manifest is written
-just before the first chunk is saved: a run that fails earlier leaves the folder as it was.
+rename) with the SHA-256 of its arrays inside it (``sha256``), beside ``manifest.json`` (task
+and its scenario text, nominal model, spec, seed, members, horizon, dt, dtype, chunk,
+controllers, SHA-256 of each controller's gains). The checksum lives in the chunk's own file,
+not in the manifest, so workers on threads or on several processes sharing the folder never
+rewrite one file in turn (no lost update, no lock), and a chunk and its checksum appear together
+with one rename. Everything that can fail before a chunk runs is checked first (the config, the
+gains, the folder, and every draw of the spec: ``uncertainty.check_draws``), and the manifest is
+written just before the first chunk is saved: a run that fails earlier leaves the folder as it
+was.
 ``resume=True`` loads the chunks already there and runs the rest, so an interrupted sweep ends
 with the same numbers (bit for bit) as an uninterrupted one. A chunk file that cannot be read
 (truncated, empty), holds other members, or whose checksum does not match its contents is named
