@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from jaxuvms.argtypes import UsageError
-from jaxuvms.cli import compile_cache, xla_cpu
+from jaxuvms.cli import compile_cache, python_gc, xla_cpu
 from jaxuvms.studies import progress
 
 
@@ -68,7 +68,8 @@ def main(argv=None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     try:
-        return args.func(args)
+        with python_gc.relaxed():  # tracing collected less often (python_gc)
+            return args.func(args)
     except UsageError as exc:  # a bad value found after parsing: a usage error, status 2
         print(f"jaxuvms {args.command}: error: {exc}", file=sys.stderr)
         return 2
