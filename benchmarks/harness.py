@@ -3,7 +3,8 @@
 ``machine()`` describes where a figure was measured: CPU model and vendor (``/proc/cpuinfo``;
 ``platform.processor()`` is empty on many Linux machines), the SIMD flags that matter for
 vectorised float64 code, the logical cores this process may use, cache sizes, nominal clock,
-load average, platform, Python, jax/jaxlib, XLA's backend and ``XLA_FLAGS``, and an estimate
+load average, platform, Python, jax/jaxlib, XLA's backend and ``XLA_FLAGS``, Python's collector
+thresholds, and an estimate
 of the peak FLOP/s (``peak_flops``, its assumptions stated in the dict). ``describe()`` turns it
 into the one line that printed tables carry, e.g. "AMD EPYC (AVX2, FMA; no AVX-512), 2 cores,
 load 1.3".
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import datetime
 import faulthandler
+import gc
 import json
 import os
 import platform
@@ -47,6 +49,15 @@ except ImportError:  # a baseline checkout (PYTHONPATH) from before the option
 else:
     if xla_cpu.resolve(None) == "one-kernel":
         xla_cpu.enable()
+# As the commands: Python's collector relaxed while tracing (jaxuvms.cli.python_gc), here for
+# the whole script; the thresholds in force at the start are kept for comparisons.
+GIVEN_GC_THRESHOLDS = gc.get_threshold()
+try:
+    from jaxuvms.cli import python_gc
+except ImportError:  # a baseline checkout from before it
+    pass
+else:
+    gc.set_threshold(*python_gc.THRESHOLDS)
 
 
 # --------------------------------------------------------------------------------------
@@ -173,6 +184,7 @@ def machine(cpuinfo_path="/proc/cpuinfo", sys_cpu="/sys/devices/system/cpu/cpu0"
         "jaxlib": package_version("jaxlib"),
         "xla_backend": None,
         "xla_flags": os.environ.get("XLA_FLAGS"),
+        "gc_thresholds": list(gc.get_threshold()),
     }
     if "jax" in sys.modules:  # the backend only where the script uses JAX (it starts XLA)
         out["xla_backend"] = sys.modules["jax"].default_backend()
