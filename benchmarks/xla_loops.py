@@ -4,7 +4,7 @@
 
     python benchmarks/xla_loops.py [--controllers BS NN DL] [--batches 1 64 1024]
         [--horizon 500] [--threads 2048] [--gradient NN DL] [--gradient-horizon 250]
-        [--rounds 5] [--scheduled] [--out FILE]
+        [--rounds 5] [--scheduled] [--no-fusion-emitters] [--out FILE]
 
 Worker processes of this script, identical but for ``XLA_FLAGS``: ``one_kernel`` with the
 commands' option (``xla_cpu.ONE_KERNEL``: ``xla_cpu_small_while_loop_byte_threshold`` at
@@ -12,7 +12,9 @@ commands' option (``xla_cpu.ONE_KERNEL``: ``xla_cpu_small_while_loop_byte_thresh
 scheduler off), ``xla_default`` with the threshold at 1024 bytes, XLA's own default (the thunk
 runtime's one call per fused kernel), and with ``--scheduled`` a third, ``one_kernel_scheduled``:
 the loops one kernel with LLVM's machine scheduler on, i.e. what switching the scheduler off
-costs or saves. Each compiles, cold (``jax.clear_caches()``), every
+costs or saves; with ``--no-fusion-emitters`` another, ``one_kernel_no_fusion_emitters``: the
+commands' option and XLA's ``--xla_cpu_use_fusion_emitters=false`` (its older emitters, which
+compile faster). Each compiles, cold (``jax.clear_caches()``), every
 program of ``compile_time.programs`` on the seed's ``UVMSParams`` (what the commands run),
 records its compile time (trace, lowering and XLA together) and checks its result against the
 other worker's; then both are timed in interleaved rounds (``harness.interleaved``), one call
@@ -43,6 +45,7 @@ import harness
 HERE = os.path.dirname(os.path.abspath(__file__))
 DECIMATION = 50
 BASELINE = "xla_default"
+NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"  # XLA (JAX 0.10): the older emitters
 
 
 def _configs(args) -> list[tuple]:
@@ -108,9 +111,12 @@ def _environment(variant: str) -> dict:
     given = harness.GIVEN_XLA_FLAGS
     extra = {"one_kernel": None,
              "one_kernel_scheduled": f"{xla_cpu.SCHEDULER}=true",
+             "one_kernel_no_fusion_emitters": None,
              BASELINE: f"{xla_cpu.OPTION}=1024"}[variant]
     if extra is not None:
         given = f"{given} --xla_backend_extra_options={extra}".strip()
+    if variant == "one_kernel_no_fusion_emitters":
+        given = f"{given} {NO_FUSION_EMITTERS}".strip()
     flags = xla_cpu.with_small_loops(given) if variant != BASELINE else given
     return dict(os.environ, XLA_FLAGS=flags, **{xla_cpu.ENV: "xla-default"})
 
@@ -128,6 +134,8 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--scheduled", action="store_true",
                     help="also time the loops one kernel with LLVM's machine scheduler on")
+    ap.add_argument("--no-fusion-emitters", action="store_true",
+                    help=f"also time the loops one kernel with {NO_FUSION_EMITTERS}")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "xla_loops.json"))
     args = ap.parse_args(argv)
@@ -142,7 +150,7 @@ def main(argv=None):
         ap.error("XLA_FLAGS sets --xla_backend_extra_options: this script sets it per worker")
     argv = list(sys.argv[1:] if argv is None else argv)
     variants = ("one_kernel",) + (("one_kernel_scheduled",) if args.scheduled else ()) + (
-        BASELINE,)
+        ("one_kernel_no_fusion_emitters",) if args.no_fusion_emitters else ()) + (BASELINE,)
     configs = _configs(args)
     res = harness.Results(args.out, "xla_loops.py", argv, programs=[], worker_xla_flags={})
     print(harness.describe(res["machine"]), flush=True)
@@ -191,6 +199,12 @@ def main(argv=None):
             line += (f"; scheduler on {us['one_kernel_scheduled']:.2f} us (off faster in "
                      f"{rec['rounds_unscheduled_faster']}/{args.rounds}), compile "
                      f"{rec['compile_s']['one_kernel_scheduled']:.1f} s")
+        if args.no_fusion_emitters:
+            v = "one_kernel_no_fusion_emitters"
+            rec["rounds_fusion_emitters_faster"] = harness.rounds_faster(r, "one_kernel", v)
+            line += (f"; fusion emitters off {us[v]:.2f} us (on faster in "
+                     f"{rec['rounds_fusion_emitters_faster']}/{args.rounds}), compile "
+                     f"{rec['compile_s'][v]:.1f} s")
         res.add("programs", rec)
         print(f"{line}; results differ by {rec['checksum_relative_difference']:.1e}; load "
               f"{rec['loadavg'][0]:.1f}", flush=True)

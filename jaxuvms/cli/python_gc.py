@@ -1,9 +1,9 @@
 """CPython's cyclic garbage collector while the commands trace: collected less often.
 
 JAX traces each program of this package (a closed loop, its gradient) in Python, one jaxpr
-equation at a time: the scalar-form dynamics (``dynamics.scalar``) make a closed loop some
-15 000 equations and its checkpointed gradient some 60 000, each a handful of short-lived
-Python objects. CPython's collector runs a young-generation pass every ``threshold0`` (700)
+equation at a time: the scalar-form dynamics (``dynamics.scalar``) make a closed loop of the
+seed some 11 000 equations and its checkpointed gradient some 36 000, each a handful of
+short-lived Python objects. CPython's collector runs a young-generation pass every ``threshold0`` (700)
 allocations net of deallocations and a full pass every 100 young ones, so tracing spends a
 sizeable part of its time walking objects that reference counting frees anyway. The persistent
 compilation cache (``compile_cache``) skips XLA but not tracing: a cached run traces every
