@@ -3,7 +3,9 @@
 Issue 18, item 2: JAX's tracing is paid on every run, the persistent compilation cache's hits
 included (the cache is keyed on the traced program). In one process, per controller, the
 forward closed loop (total ISE per member) and its checkpointed gradient with respect to the
-gains (``compile_time.programs``: the joint task, the default mismatch, B members) are traced
+gains (``compile_time.programs``: the joint task, the default mismatch, B members, vmapped),
+and the forward closed loop of the first member alone without ``vmap`` (``unbatched``: what
+batching adds to the trace), are traced
 and lowered (``jax.jit(f).trace(...).lower()``, no XLA compile), after ``jax.clear_caches()``
 and a full collection, under the collector's thresholds in force when the script started
 (``default``: ``harness.GIVEN_GC_THRESHOLDS``, CPython's own unless set) and under the
@@ -31,9 +33,12 @@ import time
 import compile_time
 import harness
 import jax
+import jax.numpy as jnp
 
 from jaxuvms.cli import python_gc
-from jaxuvms.control import CONTROLLERS
+from jaxuvms.control import CONTROLLERS, closed_loop
+from jaxuvms.control.references import joint_task_initial_zeta
+from jaxuvms.dynamics import State
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -108,12 +113,21 @@ def main(argv=None):
         params = controller.default_params()
         forward, gradient = compile_time.programs(controller, nominal, args.horizon,
                                                   args.decimation)
-        for program, fn in (("forward", forward), ("gradient", gradient)):
+        state0 = State(joint_task_initial_zeta(), jnp.zeros(9))
+
+        def unbatched(params, plant, c=controller, nominal=nominal):
+            return jnp.sum(closed_loop(c, params, nominal, plant, state0, args.horizon,
+                                       compile_time.DT, decimation=args.decimation).metrics.ise)
+
+        first = jax.tree_util.tree_map(lambda a: a[0], plants)
+        for program, fn, data in (("forward", forward, plants),
+                                  ("forward_unbatched", unbatched, first),
+                                  ("gradient", gradient, plants)):
             rec = {"controller": name, "program": program,
                    "rounds": {s: [] for s in settings}}
             for _ in range(args.rounds):
                 for setting, thresholds in settings.items():
-                    rec["rounds"][setting].append(trace_once(fn, (params, plants), thresholds))
+                    rec["rounds"][setting].append(trace_once(fn, (params, data), thresholds))
             for setting in settings:
                 rec[f"{setting}_median_trace_s"] = statistics.median(
                     r["trace_s"] for r in rec["rounds"][setting])
@@ -125,7 +139,7 @@ def main(argv=None):
             rec["loadavg"] = list(os.getloadavg())
             res.add("loops", rec)
             last = {s: rec["rounds"][s][-1] for s in settings}
-            print(f"{name:3s} {program:8s}: trace {rec['default_median_trace_s']:.2f} s default "
+            print(f"{name:3s} {program:17s}: trace {rec['default_median_trace_s']:.2f} s default "
                   f"-> {rec['relaxed_median_trace_s']:.2f} s relaxed "
                   f"({rec['rounds_relaxed_faster']} of {args.rounds} rounds faster); lower "
                   f"{rec['default_median_lower_s']:.2f} -> {rec['relaxed_median_lower_s']:.2f} "
