@@ -1,6 +1,7 @@
 """benchmarks/harness.py (the machine dict, peak estimate, timers, interleaved rounds, JSON)
 and that every benchmark script still starts (``--help``)."""
 
+import gc
 import importlib
 import importlib.util
 import json
@@ -16,9 +17,16 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def _load_harness():
+    """harness as a script imports it; the collector's thresholds it sets (as the commands do)
+    are put back, so that the rest of the suite runs on its own."""
     spec = importlib.util.spec_from_file_location("harness", BENCHMARKS / "harness.py")
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    before = gc.get_threshold()
+    try:
+        spec.loader.exec_module(module)
+        module.SET_GC_THRESHOLDS = gc.get_threshold()
+    finally:
+        gc.set_threshold(*before)
     return module
 
 
@@ -86,6 +94,14 @@ def test_peak_estimate_avx512_and_no_fma():
     no_fma = harness.peak_flops({"avx"}, 1000.0, 1)
     assert no_fma["flop_per_cycle_float64"] == 8 and no_fma["fma_units_assumed"] == 0
     assert harness.peak_flops(set(), 1000.0, 1)["flop_per_cycle_float64"] == 4  # SSE2
+
+
+def test_the_harness_relaxes_the_collector_as_the_commands_do_and_records_it():
+    from jaxuvms.cli import python_gc
+
+    assert harness.SET_GC_THRESHOLDS == python_gc.THRESHOLDS
+    assert harness.GIVEN_GC_THRESHOLDS == gc.get_threshold()  # what the script started with
+    assert harness.machine()["gc_thresholds"] == list(gc.get_threshold())
 
 
 def test_describe_says_what_is_missing():

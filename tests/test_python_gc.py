@@ -22,8 +22,7 @@ def test_a_command_runs_with_the_relaxed_thresholds_and_leaves_them_as_they_were
     seen = []
     monkeypatch.setattr(simulate_command, "cmd_simulate",
                         lambda args: seen.append(gc.get_threshold()) or 0)
-    before = gc.get_threshold()
-    assert before != python_gc.THRESHOLDS
-    assert cli.main(["simulate"]) == 0
-    assert seen == [python_gc.THRESHOLDS]
-    assert gc.get_threshold() == before
+    with python_gc.relaxed((700, 10, 10)):  # CPython's defaults, whatever ran before
+        assert cli.main(["simulate"]) == 0
+        assert seen == [python_gc.THRESHOLDS]
+        assert gc.get_threshold() == (700, 10, 10)
