@@ -128,6 +128,24 @@ def _select(keep_new, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(keep_new, a, b), new, old)
 
 
+def _batched_as(tree, inputs):
+    """``tree`` unchanged, every leaf batched under ``vmap`` if any leaf of ``inputs`` is.
+
+    The scan's carry starts partly unbatched when the batch is over the plants or the gains
+    (``state0``, the controller's initial state and the metrics' zeros are shared) and is
+    batched after one step; ``lax.scan``'s batching rule then traces the loop body once with the
+    unbatched carry, finds it batched, and traces it again, at every level of the nested scans
+    (samples, steps, RK4 stages). Batched from the start, each body is batched once
+    (benchmarks/trace_time.py, "forward" against "forward_unbatched"). Each leaf is
+    ``where(True, leaf, witness)``: XLA folds the select and drops the witness (a sum of one
+    entry of every input leaf), so nothing of it is computed."""
+    entries = [jnp.ravel(x)[0] for x in jax.tree_util.tree_leaves(inputs) if jnp.size(x)]
+    if not entries:
+        return tree
+    witness = sum(e.astype(jnp.float32) for e in entries)
+    return jax.tree_util.tree_map(lambda c: jnp.where(True, c, witness.astype(c.dtype)), tree)
+
+
 def closed_loop(controller: Controller, ctrl_params, nominal, plant,
                 state0: State, n_steps: int, dt=DEFAULT_DT, reference=joint_task,
                 decimation: int = 1, checkpoint: bool | str = False, max_abs=DEFAULT_MAX_ABS,
@@ -244,7 +262,8 @@ def _closed_loop(controller, ctrl_params, nominal, plant, state0, n_steps, dt, r
         shape = jax.eval_shape(first_error).shape
     e0 = zeros if shape == zeros.shape else jnp.zeros(shape, dtype)
     acc0 = _Accumulator(e0, e0, e0, zeros, jnp.zeros((), jnp.int32))
-    carry0 = (state0, controller.init(ctrl_params), acc0, is_valid(state0))
+    carry0 = _batched_as((state0, controller.init(ctrl_params), acc0, is_valid(state0)),
+                         (ctrl_params, nominal, plant, state0, contact_params))
     k_samples = jnp.arange(n_steps // decimation) * decimation
     (final, cfinal, acc, alive), (zeta, xi, zeta_d, tau, y, f_contact) = jax.lax.scan(
         block, carry0, k_samples)

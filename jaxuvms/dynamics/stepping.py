@@ -47,7 +47,9 @@ def rk4(f, y, dt, dtype):
         k = f(tree(lambda yk, kk: yk + offset * kk, y, k_prev))
         return (k, tree(lambda a, kk: a + weight * kk, acc, k)), None
 
-    zeros = tree(jnp.zeros_like, y)
+    # zeros batched wherever y is under vmap (jnp.zeros_like's are not): otherwise the scan's
+    # batching rule traces the stage once with an unbatched carry and again with it batched
+    zeros = tree(lambda v: jnp.where(True, jnp.zeros((), v.dtype), v), y)
     (_, acc), _ = jax.lax.scan(stage, (zeros, zeros), (offsets, weights))
     return tree(lambda yk, a: yk + dt / 6.0 * a, y, acc)
 
