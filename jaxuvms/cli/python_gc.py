@@ -3,11 +3,11 @@
 JAX traces each program of this package (a closed loop, its gradient) in Python, one jaxpr
 equation at a time: the scalar-form dynamics (``dynamics.scalar``) make a closed loop of the
 seed some 11 000 equations and its checkpointed gradient some 36 000, each a handful of
-short-lived Python objects. CPython's collector runs a young-generation pass every ``threshold0`` (700)
-allocations net of deallocations and a full pass every 100 young ones, so tracing spends a
-sizeable part of its time walking objects that reference counting frees anyway. The persistent
-compilation cache (``compile_cache``) skips XLA but not tracing: a cached run traces every
-program again, so this is paid on every run.
+short-lived Python objects. CPython's collector runs a young-generation pass every
+``threshold0`` (700) allocations net of deallocations and a full pass every 100 young ones, so
+tracing spends a sizeable part of its time walking objects that reference counting frees
+anyway. The persistent compilation cache (``compile_cache``) skips XLA but not tracing: a
+cached run traces every program again, so this is paid on every run.
 
 ``relaxed()`` (what ``jaxuvms`` runs its command in) raises the young generation's threshold
 to ``THRESHOLDS[0]`` and restores the previous thresholds after. What it saves and what it
